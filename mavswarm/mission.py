@@ -1,28 +1,33 @@
 """The mission schema, one for `mavswarm simulate` and `mavswarm run`.
 
-`load_mission(path)` parses a YAML file once into frozen dataclasses; an unknown key, a wrong
-type or an out-of-range value raises `MissionError` naming the key and the value.
+`load_mission(path)` reads a YAML file safely (`safe_yaml`: a small regular UTF-8 file, no
+aliases, string keys once each) and builds frozen dataclasses; `mission_from_mapping(data)`
+does the same for data from elsewhere (a sweep cell). An unknown key, a wrong type, a
+non-finite or out-of-range value raises `MissionError` naming the key and the value (cut).
+Every key is checked when the mission loads, also those only `mavswarm run` uses.
 """
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
-
-import yaml
 
 from mavswarm.core.plume import Plume
 from mavswarm.core.pso import PsoParams
 from mavswarm.core.schemes import SchemeConfig
-from mavswarm.schema import MissionError, build
+from mavswarm.memory import too_big
+from mavswarm.safe_yaml import InputFileError, load_yaml_file
+from mavswarm.schema import MissionError, build, check, within
+from mavswarm.signing import SigningKey, load_key_env, load_key_file
 
-__all__ = ["Mission", "MissionError", "load_mission", "parse_mission"]
+__all__ = ["Mission", "MissionError", "load_mission", "mission_from_mapping", "parse_mission"]
 
-
-def _check(cond: bool, key: str, value: object, rule: str) -> None:
-    if not cond:
-        raise MissionError(f"{key}: {rule}, got {value!r}")
+_check = check
+MAX_AGENTS = 1_000_000
+MAX_RUNS = 1_000_000
+MAX_ROUNDS = 1_000_000
+MAX_SEED = 2**63 - 1
+MAX_MAP_M = 1e6
 
 
 @dataclass(frozen=True)
@@ -33,8 +38,8 @@ class MapSpec:
     height_m: float = 600.0
 
     def __post_init__(self) -> None:
-        _check(self.width_m > 0, "map.width_m", self.width_m, "must be > 0")
-        _check(self.height_m > 0, "map.height_m", self.height_m, "must be > 0")
+        within("map.width_m", self.width_m, 0, MAX_MAP_M, lo_open=True)
+        within("map.height_m", self.height_m, 0, MAX_MAP_M, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -52,7 +57,7 @@ class AgentsSpec:
     count: int = 50
 
     def __post_init__(self) -> None:
-        _check(self.count >= 1, "agents.count", self.count, "must be >= 1")
+        within("agents.count", self.count, 1, MAX_AGENTS)
 
 
 @dataclass(frozen=True)
@@ -66,7 +71,7 @@ class SensorSpec:
     plume: Plume = field(default_factory=Plume)
 
     def __post_init__(self) -> None:
-        _check(self.sigma_m >= 0, "sensor.sigma_m", self.sigma_m, "must be >= 0")
+        within("sensor.sigma_m", self.sigma_m, 0, MAX_MAP_M)
         _check(self.source in ("vehicle", "virtual"), "sensor.source", self.source,
                "must be 'vehicle' or 'virtual'")
 
@@ -81,8 +86,7 @@ class MetricsSpec:
     stop_at_fraction: bool = False
 
     def __post_init__(self) -> None:
-        _check(self.arrival_radius_m > 0, "metrics.arrival_radius_m", self.arrival_radius_m,
-               "must be > 0")
+        within("metrics.arrival_radius_m", self.arrival_radius_m, 0, MAX_MAP_M, lo_open=True)
         _check(0 < self.fraction <= 1, "metrics.fraction", self.fraction, "must be in (0, 1]")
 
 
@@ -98,6 +102,7 @@ class OriginSpec:
         _check(-90 <= self.lat_deg <= 90, "origin.lat_deg", self.lat_deg, "must be in [-90, 90]")
         _check(-180 <= self.lon_deg <= 180, "origin.lon_deg", self.lon_deg,
                "must be in [-180, 180]")
+        within("origin.alt_m", self.alt_m, -500, 10_000)  # AMSL: Dead Sea shore to 10 km
 
 
 @dataclass(frozen=True)
@@ -115,13 +120,14 @@ class FlightSpec:
     connect_timeout_s: float = 20.0
 
     def __post_init__(self) -> None:
-        for name in ("takeoff_alt_m", "arrival_tolerance_m", "round_timeout_s",
-                     "heartbeat_timeout_s", "connect_timeout_s"):
-            _check(getattr(self, name) > 0, f"flight.{name}", getattr(self, name), "must be > 0")
-        _check(self.altitude_step_m >= 0, "flight.altitude_step_m", self.altitude_step_m,
-               "must be >= 0")
+        for name, hi in (("takeoff_alt_m", 1000), ("arrival_tolerance_m", 1000),
+                         ("round_timeout_s", 3600), ("heartbeat_timeout_s", 3600),
+                         ("connect_timeout_s", 3600)):
+            within(f"flight.{name}", getattr(self, name), 0, hi, lo_open=True)
+        within("flight.altitude_step_m", self.altitude_step_m, 0, 100)
         _check(self.setpoint_rate_hz >= 2, "flight.setpoint_rate_hz", self.setpoint_rate_hz,
                "must be >= 2 (PX4 leaves OFFBOARD below that)")
+        within("flight.setpoint_rate_hz", self.setpoint_rate_hz, 2, 1000)
 
 
 @dataclass(frozen=True)
@@ -134,11 +140,9 @@ class EmulateSpec:
     gps_noise_m: float = 0.0
 
     def __post_init__(self) -> None:
-        _check(self.speed_factor > 0, "vehicles.emulate.speed_factor", self.speed_factor,
-               "must be > 0")
-        _check(self.physics_hz > 0, "vehicles.emulate.physics_hz", self.physics_hz, "must be > 0")
-        _check(self.gps_noise_m >= 0, "vehicles.emulate.gps_noise_m", self.gps_noise_m,
-               "must be >= 0")
+        within("vehicles.emulate.speed_factor", self.speed_factor, 0, 1000, lo_open=True)
+        within("vehicles.emulate.physics_hz", self.physics_hz, 0, 1000, lo_open=True)
+        within("vehicles.emulate.gps_noise_m", self.gps_noise_m, 0, 1000)
 
 
 @dataclass(frozen=True)
@@ -155,7 +159,7 @@ class ConnectSpec:
         try:
             parse_url(self.url)
         except ValueError as exc:
-            raise MissionError(f"vehicles.connect.url: {exc}, got {self.url!r}") from None
+            raise MissionError(f"vehicles.connect.url: {exc}") from None
         if self.sysid is not None:
             _check(1 <= self.sysid <= 255, "vehicles.connect.sysid", self.sysid,
                    "must be in [1, 255]")
@@ -192,12 +196,15 @@ class Mission:
     flight: FlightSpec = field(default_factory=FlightSpec)
     vehicles: VehiclesSpec = field(default_factory=lambda: VehiclesSpec(emulate=EmulateSpec()))
     gcs_forward: str | None = None
-    signing_key: str | None = None
+    signing_key_file: str | None = None
+    signing_key_env: str | None = None
+    # the key itself, read from signing_key_file / signing_key_env; shows as its fingerprint
+    signing: SigningKey | None = field(default=None, init=False, compare=False)
 
     def __post_init__(self) -> None:
-        _check(self.rounds >= 1, "rounds", self.rounds, "must be >= 1")
-        _check(self.runs >= 1, "runs", self.runs, "must be >= 1")
-        _check(self.seed >= 0, "seed", self.seed, "must be >= 0")
+        within("rounds", self.rounds, 1, MAX_ROUNDS)
+        within("runs", self.runs, 1, MAX_RUNS)
+        within("seed", self.seed, 0, MAX_SEED)
         _check(0 <= self.spill.x_m <= self.map.width_m, "spill.x_m", self.spill.x_m,
                f"must lie on the map [0, {self.map.width_m}]")
         _check(0 <= self.spill.y_m <= self.map.height_m, "spill.y_m", self.spill.y_m,
@@ -208,13 +215,37 @@ class Mission:
         if self.scheme.kind == "d2d" and self.scheme.budget_per_round is not None:
             _check(self.agents.count <= 400, "scheme.budget_per_round",
                    self.scheme.budget_per_round, "is supported for d2d up to 400 agents")
-        if self.signing_key is not None:
-            _check(re.fullmatch(r"[0-9a-fA-F]{64}", self.signing_key) is not None,
-                   "signing_key", self.signing_key, "must be 64 hex digits (32 bytes)")
+        self._check_memory()
+        if self.gcs_forward is not None:
+            _check_url("gcs_forward", self.gcs_forward)
+        object.__setattr__(self, "signing", self._load_signing_key())
         if self.vehicles.connect:
             _check(len(self.vehicles.connect) == self.agents.count, "vehicles.connect",
                    len(self.vehicles.connect), f"must list agents.count ({self.agents.count}) "
                    "vehicles")
+
+    def _check_memory(self, runs: int | None = None) -> None:
+        why = too_big(self.agents.count, self.runs if runs is None else runs, self.rounds,
+                      self.scheme.kind, self.scheme.k)
+        if why is not None:
+            raise MissionError(f"agents.count, runs, rounds: {why}")
+
+    def check_memory(self, runs: int) -> None:
+        """MissionError unless `runs` runs of this mission fit in this machine's memory."""
+        self._check_memory(runs)
+
+    def _load_signing_key(self) -> SigningKey | None:
+        if self.signing_key_file is not None and self.signing_key_env is not None:
+            raise MissionError("signing_key_file, signing_key_env: give one, not both")
+        try:
+            if self.signing_key_file is not None:
+                return load_key_file(self.signing_key_file)
+            if self.signing_key_env is not None:
+                return load_key_env(self.signing_key_env)
+        except ValueError as exc:  # InputFileError too; the message never holds the key
+            key = "signing_key_file" if self.signing_key_file is not None else "signing_key_env"
+            raise MissionError(f"{key}: {exc}") from None
+        return None
 
     @property
     def spill_m(self) -> tuple[float, float]:
@@ -227,10 +258,44 @@ class Mission:
         return (self.map.width_m, self.map.height_m)
 
 
+def _check_url(key: str, url: str) -> None:
+    from mavswarm.twin.transport import parse_url  # lazy: the schema needs no sockets
+
+    _check(bool(url.strip()), key, url, "must not be empty")
+    try:
+        parse_url(url)
+    except ValueError as exc:
+        raise MissionError(f"{key}: {exc}") from None
+
+
+INLINE_KEY = ("signing_key: a key written into the mission is not accepted (missions are "
+              "shared and copied into results); put it in a file only you can read "
+              "(signing_key_file:) or an environment variable (signing_key_env:)")
+
+
+def mission_from_mapping(data: object, source: str = "mission",
+                         base_dir: str | Path | None = None) -> Mission:
+    """Build a Mission from plain data (a YAML mapping, a sweep cell). `base_dir`: where a
+    relative signing_key_file lives (the mission file's folder). Errors start with `source`."""
+    try:
+        return _from_mapping(data, base_dir)
+    except MissionError as exc:
+        raise MissionError(f"{source}: {exc}") from None
+
+
 def parse_mission(data: object) -> Mission:
-    """Build a Mission from already-loaded YAML data."""
+    """Build a Mission from already-loaded YAML data (errors name the key only)."""
+    return _from_mapping(data, None)
+
+
+def _from_mapping(data: object, base_dir: str | Path | None) -> Mission:
     if isinstance(data, dict):
+        if "signing_key" in data:
+            raise MissionError(INLINE_KEY)
         data = _normalise_connect(dict(data))
+        keyfile = data.get("signing_key_file")
+        if isinstance(keyfile, str) and base_dir is not None and keyfile.strip():
+            data["signing_key_file"] = str(Path(base_dir) / Path(keyfile).expanduser())
     return build(Mission, data, "")
 
 
@@ -244,14 +309,10 @@ def _normalise_connect(data: dict) -> dict:
 
 
 def load_mission(path: str | Path) -> Mission:
-    """Read and validate a mission YAML file."""
+    """Read and validate a mission YAML file; every error names the file and the key."""
     p = Path(path)
     try:
-        text = p.read_text()
-    except OSError as exc:
-        raise MissionError(f"{p}: cannot read mission file ({exc.strerror})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise MissionError(f"{p}: not valid YAML ({exc})") from None
-    return parse_mission(data)
+        data = load_yaml_file(p)
+    except InputFileError as exc:
+        raise MissionError(str(exc)) from None
+    return mission_from_mapping(data, str(p), p.parent)

@@ -46,4 +46,4 @@ vehicles:
     - udpin:127.0.0.1:14544?peer=127.0.0.1:14584
 
 gcs_forward: null   # QGroundControl already gets every PX4 instance on 14550
-signing_key: null
+signing_key_file: null   # MAVLink 2 signing: a 0600 file of 64 hex digits (docs/twin.md, Signing)

@@ -54,4 +54,5 @@ vehicles:
   # connect: ["udpin:127.0.0.1:14540", ...]   # real autopilots instead (see missions/px4_sitl.yaml)
 
 gcs_forward: null        # e.g. "udpout:127.0.0.1:14550" to watch the swarm in QGroundControl
-signing_key: null        # 64 hex digits: MAVLink 2 signing on every link
+signing_key_file: null   # MAVLink 2 signing on every link: a 0600 file of 64 hex digits
+signing_key_env: null    # ... or the name of an environment variable holding them

@@ -40,8 +40,11 @@ class PsoParams:
     def __post_init__(self) -> None:
         if self.random not in RANDOM_KINDS:
             raise ValueError(f"pso.random must be one of {RANDOM_KINDS}, got {self.random!r}")
-        if not self.v_max_m > 0:
-            raise ValueError(f"pso.v_max_m must be > 0, got {self.v_max_m!r}")
+        if not 0 < self.v_max_m <= 1e4:
+            raise ValueError(f"pso.v_max_m must be in (0, 10000], got {self.v_max_m!r}")
+        for name in ("c1", "c2", "inertia"):  # bounded: larger ones overflow to inf, then NaN
+            if not 0 <= getattr(self, name) <= 100:
+                raise ValueError(f"pso.{name} must be in [0, 100], got {getattr(self, name)!r}")
 
 
 @dataclass(frozen=True)

@@ -45,14 +45,14 @@ class SchemeConfig:
     def __post_init__(self) -> None:
         if self.kind not in SCHEMES:
             raise ValueError(f"scheme.kind must be one of {SCHEMES}, got {self.kind!r}")
-        if not self.radius_m > 0:
-            raise ValueError(f"scheme.radius_m must be > 0, got {self.radius_m!r}")
+        if not 0 < self.radius_m <= 1e7:
+            raise ValueError(f"scheme.radius_m must be in (0, 1e7], got {self.radius_m!r}")
         if self.k is not None and self.k < 1:
             raise ValueError(f"scheme.k must be >= 1, got {self.k!r}")
         for name in ("budget_per_round", "budget_total"):
             value = getattr(self, name)
-            if value is not None and value < 0:
-                raise ValueError(f"scheme.{name} must be >= 0, got {value!r}")
+            if value is not None and not 0 <= value < 2**62:  # int64 counters
+                raise ValueError(f"scheme.{name} must be in [0, 2^62), got {value!r}")
 
 
 @dataclass(frozen=True)
