@@ -2,6 +2,9 @@
 
 import sys
 
-from mavswarm.cli import main
+try:
+    from mavswarm.cli import main
+except KeyboardInterrupt:  # Ctrl-C while starting up: no traceback
+    sys.exit(130)
 
 sys.exit(main())

@@ -1,13 +1,33 @@
-"""Command line: simulate, experiment, run, emulate. Bad input exits 2 with a clear message."""
+"""Command line: simulate, experiment, run, emulate. Bad input exits 2 with a clear message;
+SIGINT / SIGTERM end `simulate` and `experiment` with 130 / 143, no traceback, nothing written.
+"""
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
-from mavswarm.mission import MissionError, load_mission
-from mavswarm.report import check_out, default_out
+from mavswarm.mission import MAX_RUNS, MAX_SEED, MissionError, load_mission
+from mavswarm.report import OutputError, check_out, claim_out, default_out
+from mavswarm.safe_yaml import InputFileError, short
+
+EXIT_BAD_INPUT = 2
+
+
+class Interrupted(BaseException):
+    """SIGINT / SIGTERM during an offline command; `code` is 128 + the signal number."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.code = 128 + signum
+
+
+def _interrupt(signum: int, _frame: object) -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM):  # a second signal must not cut the clean-up
+        signal.signal(sig, signal.SIG_IGN)
+    raise Interrupted(signum)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -17,13 +37,18 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _positive_int(flag: str):
+    hi = MAX_RUNS if flag == "--runs" else MAX_SEED
+
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag} must be an integer, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"{flag} must be an integer, got "
+                                             f"{short(text)}") from None
         if value < 0 or (flag == "--runs" and value == 0):
-            raise argparse.ArgumentTypeError(f"{flag} must be positive, got {text!r}")
+            raise argparse.ArgumentTypeError(f"{flag} must be positive, got {short(text)}")
+        if value > hi:
+            raise argparse.ArgumentTypeError(f"{flag} must be at most {hi}, got {short(text)}")
         return value
     return parse
 
@@ -75,11 +100,24 @@ def _add_emulate(parser: argparse.ArgumentParser) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the process exit code."""
     args = build_parser().parse_args(argv)
+    offline = args.command in ("simulate", "experiment")
+    old = {}
+    if offline:
+        old = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         return _dispatch(args)
-    except (MissionError, FileExistsError) as exc:
+    except (MissionError, OutputError, InputFileError, FileExistsError) as exc:
         print(f"mavswarm: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
+    except Interrupted as exc:
+        print(f"mavswarm: interrupted by {exc}; nothing written", file=sys.stderr)
+        return exc.code
+    except KeyboardInterrupt:  # before the handler was installed
+        print("mavswarm: interrupted by SIGINT", file=sys.stderr)
+        return 130
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
 def _dispatch(args: argparse.Namespace) -> int:
@@ -88,10 +126,13 @@ def _dispatch(args: argparse.Namespace) -> int:
 
         return run_emulate(args)
     if args.command == "experiment":
-        from mavswarm.experiments import run_experiment
+        from mavswarm.experiments import EXPERIMENTS, run_experiment
 
         out = args.out or default_out(args.name)
         check_out(out)
+        make, default_runs = EXPERIMENTS[args.name]
+        for setting in make():
+            setting.mission.check_memory(args.runs or default_runs)
         run_experiment(args.name, out, runs=args.runs, seed=args.seed, progress=not args.quiet)
         print(f"wrote {out}")
         return 0
@@ -101,6 +142,8 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "simulate":
         from mavswarm.simulate_cmd import run_simulate
 
+        if args.runs is not None:
+            mission.check_memory(args.runs)
         summary = run_simulate(mission, out, args.runs, args.seed, progress=not args.quiet)
         print(f"wrote {out}: median rounds to {mission.metrics.fraction:.0%} within "
               f"{mission.metrics.arrival_radius_m:g} m = {summary['median_rounds_to_90pct']}, "
@@ -108,7 +151,8 @@ def _dispatch(args: argparse.Namespace) -> int:
         return 0
     from mavswarm.twin.server import run_mission
 
-    return run_mission(mission, out, progress=not args.quiet)
+    with claim_out(out) as real:  # one writer per folder: a second `run` exits 2
+        return run_mission(mission, real, progress=not args.quiet)
 
 
 if __name__ == "__main__":

@@ -11,8 +11,10 @@ import re
 import time
 from dataclasses import InitVar, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from pymavlink.dialects.v20 import common as mavlink2
+if TYPE_CHECKING:
+    from pymavlink.dialects.v20 import common as mavlink2
 
 SIGNING_EPOCH_S = 1420070400  # signing timestamps count 10 us units since 2015-01-01 UTC
 

@@ -15,10 +15,12 @@ import argparse
 import signal
 import sys
 import time
+from typing import TYPE_CHECKING
 
-from sim_backend.config import FleetConfig
-from sim_backend.control import ControlServer
-from sim_backend.fleet import Fleet
+if TYPE_CHECKING:  # imported when used: `mavswarm --help` and mission errors stay fast
+    from sim_backend.config import FleetConfig
+    from sim_backend.control import ControlServer
+    from sim_backend.fleet import Fleet
 
 EPILOG = """control socket (--control-port C, UDP on 127.0.0.1, one command per datagram):
   kill I | revive I | cut I SECONDS | drop I P | sensor I fail|ok | state I | counters I | ping
@@ -60,14 +62,45 @@ def _port(text: str) -> int:
     return v
 
 
-def _key(text: str) -> bytes:
+def _seed(text: str) -> int:
     try:
-        key = bytes.fromhex(text)
+        v = int(text)
     except ValueError:
-        key = b""
-    if len(key) != 32:
-        raise argparse.ArgumentTypeError(f"expected 64 hex digits (32 bytes), got {text!r}")
-    return key
+        v = -1
+    if not 0 <= v < 2**63:
+        raise argparse.ArgumentTypeError(f"expected an integer in [0, 2^63), got {text[:40]!r}")
+    return v
+
+
+def _ipv4(text: str) -> str:
+    """An IPv4 address literal or localhost: no name is looked up (no DNS traffic)."""
+    import ipaddress
+
+    if text == "localhost":
+        return "127.0.0.1"
+    try:
+        return str(ipaddress.IPv4Address(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an IPv4 address (or localhost), got "
+                                         f"{text[:40]!r}") from None
+
+
+def _key_file(text: str):
+    from mavswarm.signing import load_key_file
+
+    try:
+        return load_key_file(text)
+    except ValueError as exc:  # names the file, never its content
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _key_env(text: str):
+    from mavswarm.signing import load_key_env
+
+    try:
+        return load_key_env(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _stream_rate(text: str) -> tuple[str, float]:
@@ -98,9 +131,11 @@ def add_emulate_arguments(parser: argparse.ArgumentParser) -> None:
     dest("--gcs-port", type=_port, default=None,
          help="every vehicle sends to this one port, as PX4's GCS link sends to 14550 "
               "(QGroundControl: --gcs-port 14550)")
-    g("--host", default="127.0.0.1", help="address vehicles send to (default 127.0.0.1)")
-    g("--bind-host", default=None, help="address to bind (default: --host; 0.0.0.0 = all)")
-    g("--seed", type=int, default=0, help="seed of sensor and GPS noise (default 0)")
+    g("--host", type=_ipv4, default="127.0.0.1",
+      help="IPv4 address vehicles send to (default 127.0.0.1)")
+    g("--bind-host", type=_ipv4, default=None,
+      help="IPv4 address to bind (default: --host; 0.0.0.0 = all)")
+    g("--seed", type=_seed, default=0, help="seed of sensor and GPS noise (default 0)")
     g("--control-port", type=_port, default=None,
       help="UDP control socket on 127.0.0.1 for fault injection (see sim_backend.control)")
     g("--spill", type=_floats(2, "north,east"), default=(300.0, 400.0),
@@ -110,7 +145,11 @@ def add_emulate_arguments(parser: argparse.ArgumentParser) -> None:
     g("--gps-noise", type=float, default=0.0, help="GPS position noise sigma (m)")
     g("--layout", choices=("grid", "random"), default="grid", help="home layout")
     g("--spacing", type=float, default=5.0, help="grid spacing of homes (m)")
-    g("--signing-key", type=_key, default=None, help="MAVLink 2 signing key (64 hex digits)")
+    key = parser.add_mutually_exclusive_group().add_argument
+    key("--signing-key-file", type=_key_file, default=None, dest="signing_key", metavar="PATH",
+        help="MAVLink 2 signing: a file only you can read (chmod 600) holding 64 hex digits")
+    key("--signing-key-env", type=_key_env, default=None, dest="signing_key", metavar="NAME",
+        help="MAVLink 2 signing: an environment variable holding 64 hex digits")
     g("--datalink-loss-action", type=int, choices=(0, 1, 2, 3), default=0,
       help="NAV_DLL_ACT: 0 off (PX4 SITL default), 1 hold, 2 RTL, 3 land")
     g("--stream-rate", type=_stream_rate, action="append", default=[], metavar="NAME=HZ",
@@ -127,6 +166,8 @@ def _send_ports(args: argparse.Namespace) -> list[int | None] | None:
 
 def config_from_args(args: argparse.Namespace) -> FleetConfig:
     """FleetConfig from parsed `emulate` arguments (ValueError names the bad field)."""
+    from sim_backend.config import FleetConfig
+
     return FleetConfig(
         count=args.count, host=args.host, bind_host=args.bind_host, base_port=args.base_port,
         listen_base_port=args.listen_base_port,
@@ -134,7 +175,7 @@ def config_from_args(args: argparse.Namespace) -> FleetConfig:
         origin=tuple(args.origin), layout=args.layout, spacing_m=args.spacing,
         speed_factor=args.speed_factor, lockstep=args.lockstep, spill_ne_m=tuple(args.spill),
         sigma_m=args.sigma, sensor_rate_hz=args.sensor_rate, gps_noise_m=args.gps_noise,
-        seed=args.seed, signing_key=args.signing_key,
+        seed=args.seed, signing_key=args.signing_key.secret if args.signing_key else None,
         datalink_loss_action=args.datalink_loss_action,
         stream_rates_hz=dict(args.stream_rate) or None)
 
@@ -150,6 +191,9 @@ _FLAGS = {
 
 def run_emulate(args: argparse.Namespace) -> int:
     """Run the fleet described by `args` until SIGINT/SIGTERM (or --duration); exit code."""
+    from sim_backend.control import ControlServer
+    from sim_backend.fleet import Fleet
+
     try:
         cfg = config_from_args(args)
     except ValueError as exc:
@@ -168,10 +212,11 @@ def run_emulate(args: argparse.Namespace) -> int:
         fleet.start()
         if args.control_port is not None:
             control = ControlServer(fleet, "127.0.0.1", args.control_port)
-    except OSError as exc:
+    except OSError as exc:  # address not on this machine, port in use: bad input
         fleet.stop()
-        print(f"emulate: error: {exc}", file=sys.stderr)
-        return 1
+        print(f"emulate: error: cannot open the vehicle sockets ({exc})", file=sys.stderr)
+        return 2
+    _warn_unsigned(args)
     old = [signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)]
     try:
         _announce(fleet, control)
@@ -189,6 +234,19 @@ def run_emulate(args: argparse.Namespace) -> int:
         fleet.stop()
     print(f"emulate: stopped after {fleet.sim_time_s:.1f} simulated seconds", flush=True)
     return 0
+
+
+def _warn_unsigned(args: argparse.Namespace) -> None:
+    from mavswarm.signing import is_loopback_host
+
+    hosts = {args.host, args.bind_host or args.host}
+    if args.signing_key is None and not all(is_loopback_host(h) for h in hosts):
+        print(f"emulate: warning: MAVLink signing is off and the vehicles are reachable beyond "
+              f"this machine ({', '.join(sorted(hosts))}): anyone on that network can command "
+              "them; use --signing-key-file (docs/twin.md, 'Signing')", file=sys.stderr)
+    elif args.signing_key is not None:
+        print(f"emulate: signing with key {args.signing_key.fingerprint} "
+              f"({args.signing_key.source})", flush=True)
 
 
 def _announce(fleet: Fleet, control: ControlServer | None) -> None:

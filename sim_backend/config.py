@@ -62,7 +62,7 @@ class FleetConfig:
     sensor_rate_hz: float = 1.0
     gps_noise_m: float = 0.0
     seed: int = 0
-    signing_key: bytes | None = None
+    signing_key: bytes | None = field(default=None, repr=False)  # a secret: never printed
     stream_rates_hz: dict | None = None
     datalink_loss_action: int = 0  # NAV_DLL_ACT default: 0 off (PX4 SITL), 1 hold, 2 RTL, 3 land
 
@@ -90,7 +90,8 @@ class FleetConfig:
             _fail("layout", self.layout, "must be 'grid' or 'random'")
         if self.signing_key is not None and (
                 not isinstance(self.signing_key, bytes) or len(self.signing_key) != 32):
-            _fail("signing_key", self.signing_key, "must be 32 bytes")
+            _fail("signing_key", f"<{type(self.signing_key).__name__} not shown>",
+                  "must be 32 bytes")
         if self.datalink_loss_action not in (0, 1, 2, 3):
             _fail("datalink_loss_action", self.datalink_loss_action, "must be 0, 1, 2 or 3")
         self._check_lists()

@@ -29,7 +29,9 @@ def run_cli(*argv: str, timeout: float = 30) -> subprocess.CompletedProcess:
     (["--speed-factor", "-3"], "--speed-factor", "'-3'"),
     (["--count", "zero"], "--count", "'zero'"),
     (["--base-port", "70000"], "--base-port", "'70000'"),
-    (["--signing-key", "abc"], "--signing-key", "'abc'"),
+    (["--signing-key-env", "NO_SUCH_VAR_8"], "--signing-key-env", "NO_SUCH_VAR_8"),
+    (["--seed", "-1"], "--seed", "'-1'"),
+    (["--host", "no.such.host"], "--host", "'no.such.host'"),
     (["--count", "41"], "--count", "14580"),
     (["--sigma", "-1"], "--sigma", "-1"),
     (["--stream-rate", "VFR_HUD"], "--stream-rate", "'VFR_HUD'"),
@@ -117,4 +119,10 @@ def test_port_in_use_is_a_clear_error() -> None:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
         r = run_cli("--udpin", "--listen-base-port", str(port), "--duration", "1")
-    assert r.returncode == 1 and "cannot bind" in r.stderr
+    assert r.returncode == 2 and "cannot bind" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_address_not_on_this_machine_exits_2() -> None:
+    # 203.0.113.7 is TEST-NET-3 (RFC 5737): bind() fails locally, nothing is sent
+    r = run_cli("--bind-host", "203.0.113.7", "--duration", "1")
+    assert r.returncode == 2 and "203.0.113.7" in r.stderr and "Traceback" not in r.stderr

@@ -144,7 +144,10 @@ def test_connect_urls_like_px4_sitl_with_garbage_and_foreign_datagrams(tmp_path)
 def test_signing_live_and_unsigned_vehicles_are_ignored(tmp_path):
     n = 2
     key = bytes.fromhex(KEY_HEX)
-    m = parse_mission(mission_dict(n, rounds=5, signing_key=KEY_HEX))
+    key_file = tmp_path / "swarm.key"
+    key_file.write_text(KEY_HEX + "\n")
+    key_file.chmod(0o600)
+    m = parse_mission(mission_dict(n, rounds=5, signing_key_file=str(key_file)))
     assert run_mission(m, tmp_path / "signed", progress=False,
                        options=TwinOptions(land_wait_s=20.0)) == 0
     assert summary(tmp_path / "signed")["result"]["rounds"] == 5
@@ -152,7 +155,7 @@ def test_signing_live_and_unsigned_vehicles_are_ignored(tmp_path):
     assert frames and all(f[2] & 1 for _, f in frames)  # every frame on the links is signed
     # vehicles that do not sign: every frame is dropped, so they never answer -> exit 2
     ports = [free_port() for _ in range(n)]
-    data = mission_dict(n, rounds=5, signing_key=KEY_HEX,
+    data = mission_dict(n, rounds=5, signing_key_file=str(key_file),
                         vehicles={"connect": [f"udpin:127.0.0.1:{p}" for p in ports]})
     data["flight"]["connect_timeout_s"] = 2.0
     fleet = external_fleet(n, ports, key=None)

@@ -11,7 +11,6 @@ comes from a k-d tree's dual-tree pair count, which aggregates whole node pairs.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 _OFF = 1 << 20
 _CERTAIN = [(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)]
@@ -21,6 +20,8 @@ _UNCERTAIN = sorted(((a, b) for a in range(-3, 4) for b in range(-3, 4)
 
 def pair_counts(pos_m: np.ndarray, present: np.ndarray, radius_m: float) -> np.ndarray:
     """Ordered pairs (i, j), i != j, both present, with |p_i - p_j| <= r: (R,) int64."""
+    from scipy.spatial import cKDTree  # lazy: 1-2 s to import, used by large swarms only
+
     out = np.zeros(pos_m.shape[0], dtype=np.int64)
     for r in range(pos_m.shape[0]):
         pts = pos_m[r][present[r]]

@@ -22,9 +22,10 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavswarm.mission import Mission
+from mavswarm.signing import unsigned_warning
 from mavswarm.twin.fleet_io import FleetIO
 from mavswarm.twin.frames import mission_origin
-from mavswarm.twin.link import Traffic, signing_key_from_hex
+from mavswarm.twin.link import Traffic
 from mavswarm.twin.results import RunFolder
 from mavswarm.twin.rounds import NoVehiclesError, RoundLoop, RoundsResult
 from mavswarm.twin.summary import build_summary
@@ -189,8 +190,12 @@ class _Context:
         self.t0 = time.monotonic()
 
     async def fly_all(self) -> int:
-        key = signing_key_from_hex(self.mission.signing_key) if self.mission.signing_key else None
+        key = self.mission.signing.secret if self.mission.signing is not None else None
         vehicles = self._vehicles(key)
+        gcs = [self.mission.gcs_forward] if self.mission.gcs_forward else []
+        warning = unsigned_warning(self.urls + gcs)
+        if key is None and warning:
+            print(f"warning: {warning}", file=sys.stderr, flush=True)
         sessions = [VehicleSession(i, sysid or 0, session_config(self.mission, i, self.opts))
                     for i, (_, sysid) in enumerate(vehicles)]
         self.twins = twins = Twins(sessions, Clock(), self.opts.tick_s)
