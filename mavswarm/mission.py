@@ -202,6 +202,8 @@ class Mission:
     signing: SigningKey | None = field(default=None, init=False, compare=False)
 
     def __post_init__(self) -> None:
+        check(0 < len(self.name) <= 200 and self.name.isprintable(), "name", self.name,
+              "must be 1 to 200 printable characters")
         within("rounds", self.rounds, 1, MAX_ROUNDS)
         within("runs", self.runs, 1, MAX_RUNS)
         within("seed", self.seed, 0, MAX_SEED)

@@ -27,10 +27,10 @@ class Plume:
     floor_m: float = 0.01
 
     def __post_init__(self) -> None:
-        for name in ("q_g_s", "d_m2_s", "floor_m"):
+        for name, hi in (("q_g_s", 1e9), ("d_m2_s", 1e6), ("floor_m", 1e3)):
             value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"plume.{name} must be a positive number, got {value!r}")
+            if not (np.isfinite(value) and 0 < value <= hi):
+                raise ValueError(f"plume.{name} must be in (0, {hi:g}], got {value!r}")
 
 
 def concentration(distance_m: np.ndarray | float, plume: Plume) -> np.ndarray:
