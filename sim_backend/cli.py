@@ -28,26 +28,46 @@ EPILOG = """control socket (--control-port C, UDP on 127.0.0.1, one command per 
 """
 
 
-def _floats(n: int, what: str):
+def _floats(n: int, what: str, limits: tuple[float, ...]):
+    """n comma-separated finite floats, |value i| <= limits[i]."""
     def parse(text: str) -> tuple[float, ...]:
         try:
             values = tuple(float(x) for x in text.split(","))
         except ValueError:
             values = ()
-        if len(values) != n or not all(abs(v) < float("inf") for v in values):
-            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        if len(values) != n or not all(abs(v) <= lim for v, lim in zip(values, limits,
+                                                                        strict=True)):
+            bounds = ", ".join(f"|{w}| <= {lim:g}" for w, lim in zip(what.split(","), limits,
+                                                                     strict=True))
+            raise argparse.ArgumentTypeError(f"expected {what} ({bounds}), got {text[:60]!r}")
         return values
     return parse
 
 
-def _positive(kind: type):
+def _positive(kind: type, hi: float):
+    """A number in (0, hi] of type `kind` (NaN and infinities refused)."""
     def parse(text: str):
         try:
             v = kind(text)
-        except ValueError:
+        except (ValueError, OverflowError):
             v = None
-        if v is None or not v > 0 or v != v or v == float("inf"):
-            raise argparse.ArgumentTypeError(f"expected a positive {kind.__name__}, got {text!r}")
+        if v is None or not 0 < v <= hi:
+            raise argparse.ArgumentTypeError(f"expected a positive {kind.__name__} up to {hi:g}, "
+                                             f"got {text[:40]!r}")
+        return v
+    return parse
+
+
+def _nonneg(hi: float):
+    """A float in [0, hi] (NaN and infinities refused)."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            v = float("nan")
+        if not 0 <= v <= hi:
+            raise argparse.ArgumentTypeError(f"expected a number in [0, {hi:g}], got "
+                                             f"{text[:40]!r}")
         return v
     return parse
 
@@ -109,18 +129,19 @@ def _stream_rate(text: str) -> tuple[str, float]:
         rate = float(hz)
     except ValueError:
         rate = -1.0
-    if not name or not 0.0 <= rate < float("inf"):
-        raise argparse.ArgumentTypeError(f"expected NAME=HZ (HZ >= 0), got {text!r}")
+    if not name or not 0.0 <= rate <= 1000:
+        raise argparse.ArgumentTypeError(f"expected NAME=HZ (0 <= HZ <= 1000), got {text[:60]!r}")
     return name.upper(), rate
 
 
 def add_emulate_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the `emulate` options to `parser`."""
     g = parser.add_argument
-    g("--count", type=_positive(int), default=1, help="number of vehicles (default 1)")
-    g("--origin", type=_floats(3, "lat,lon,alt"), default=(47.397742, 8.545594, 488.0),
+    g("--count", type=_positive(int, 65535), default=1, help="number of vehicles (default 1)")
+    g("--origin", type=_floats(3, "lat,lon,alt", (90, 180, 10_000)),
+      default=(47.397742, 8.545594, 488.0),
       help="mission frame origin lat,lon,alt (deg, deg, m AMSL)")
-    g("--speed-factor", type=_positive(float), default=1.0,
+    g("--speed-factor", type=_positive(float, 1000), default=1.0,
       help="simulated seconds per wall second, like PX4_SIM_SPEED_FACTOR (default 1)")
     g("--lockstep", action="store_true", help="run as fast as the CPU allows")
     g("--base-port", type=_port, default=14540, help="vehicle i sends to P + i (default 14540)")
@@ -138,13 +159,13 @@ def add_emulate_arguments(parser: argparse.ArgumentParser) -> None:
     g("--seed", type=_seed, default=0, help="seed of sensor and GPS noise (default 0)")
     g("--control-port", type=_port, default=None,
       help="UDP control socket on 127.0.0.1 for fault injection (see sim_backend.control)")
-    g("--spill", type=_floats(2, "north,east"), default=(300.0, 400.0),
+    g("--spill", type=_floats(2, "north,east", (1e6, 1e6)), default=(300.0, 400.0),
       help="spill position north,east (m from origin)")
-    g("--sigma", type=float, default=1.0, help="sensor distance noise sigma (m)")
-    g("--sensor-rate", type=float, default=1.0, help="CHEM reading rate (Hz, sim time)")
-    g("--gps-noise", type=float, default=0.0, help="GPS position noise sigma (m)")
+    g("--sigma", type=_nonneg(1e6), default=1.0, help="sensor distance noise sigma (m)")
+    g("--sensor-rate", type=_nonneg(1000), default=1.0, help="CHEM reading rate (Hz, sim time)")
+    g("--gps-noise", type=_nonneg(1000), default=0.0, help="GPS position noise sigma (m)")
     g("--layout", choices=("grid", "random"), default="grid", help="home layout")
-    g("--spacing", type=float, default=5.0, help="grid spacing of homes (m)")
+    g("--spacing", type=_nonneg(1e5), default=5.0, help="grid spacing of homes (m)")
     key = parser.add_mutually_exclusive_group().add_argument
     key("--signing-key-file", type=_key_file, default=None, dest="signing_key", metavar="PATH",
         help="MAVLink 2 signing: a file only you can read (chmod 600) holding 64 hex digits")
@@ -154,7 +175,7 @@ def add_emulate_arguments(parser: argparse.ArgumentParser) -> None:
       help="NAV_DLL_ACT: 0 off (PX4 SITL default), 1 hold, 2 RTL, 3 land")
     g("--stream-rate", type=_stream_rate, action="append", default=[], metavar="NAME=HZ",
       help="default rate of a stream, e.g. VFR_HUD=4 or ATTITUDE=0 (repeatable)")
-    g("--duration", type=_positive(float), default=None,
+    g("--duration", type=_positive(float, 1e7), default=None,
       help="stop after this many wall seconds (default: run until SIGINT/SIGTERM)")
 
 
