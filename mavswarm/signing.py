@@ -80,6 +80,7 @@ def load_key_file(path: str | Path) -> SigningKey:
     write (mode 0600 or 0400), at most 4 KiB. ValueError names the file, never the content."""
     from mavswarm.safe_yaml import read_small_file
 
+    path = Path(path).expanduser()
     raw = read_small_file(path, KEY_FILE_MAX_BYTES, private=True)
     try:
         text = raw.decode("ascii")
