@@ -11,7 +11,7 @@ from pathlib import Path
 
 from mavswarm.mission import MAX_RUNS, MAX_SEED, MissionError, load_mission
 from mavswarm.report import OutputError, check_out, claim_out, default_out
-from mavswarm.safe_yaml import InputFileError, short
+from mavswarm.safe_yaml import InputFileError, cut, short
 
 EXIT_BAD_INPUT = 2
 
@@ -33,7 +33,7 @@ def _interrupt(signum: int, _frame: object) -> None:
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # argparse exits 2 already; keep one format
         self.print_usage(sys.stderr)
-        self.exit(2, f"mavswarm: error: {message}\n")
+        self.exit(2, f"mavswarm: error: {cut(message, 300)}\n")  # never a whole hostile value
 
 
 def _positive_int(flag: str):

@@ -200,3 +200,12 @@ def test_summary_json_is_strict_json(tmp_path):
     write_json(tmp_path / "x.json", {"a": float("nan"), "b": [float("inf"), 1.5]})
     assert no_json_constants((tmp_path / "x.json").read_text())["b"] == [None, 1.5]
     assert finite_json({"c": (float("-inf"),)}) == {"c": [None]}
+
+
+def test_huge_arguments_are_cut_in_errors(tmp_path):
+    huge = "x" * 100_000
+    for argv in (["experiment", huge], ["simulate", MISSION, "--runs", "9" * 5000],
+                 ["simulate", str(tmp_path / huge[:200])], ["emulate", "--host", huge]):
+        r = mavswarm(*argv)
+        assert r.returncode == 2 and "Traceback" not in r.stderr
+        assert len(r.stderr) < 1500, argv[0]  # usage line + a cut message
