@@ -151,8 +151,20 @@ def _dispatch(args: argparse.Namespace) -> int:
         return 0
     from mavswarm.twin.server import run_mission
 
+    _check_live_limits(mission)
     with claim_out(out) as real:  # one writer per folder: a second `run` exits 2
         return run_mission(mission, real, progress=not args.quiet)
+
+
+def _check_live_limits(mission) -> None:
+    """A live run opens a socket per vehicle (and the embedded emulator one more each)."""
+    import resource
+
+    soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
+    need = mission.agents.count + 64
+    if soft != resource.RLIM_INFINITY and need > soft:
+        raise MissionError(f"agents.count: {mission.agents.count} live vehicles need about "
+                           f"{need} open files; this process may open {soft} (ulimit -n)")
 
 
 if __name__ == "__main__":
