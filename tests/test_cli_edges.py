@@ -157,16 +157,21 @@ def test_signal_exits_with_its_code_no_traceback_nothing_written(tmp_path, comma
     assert list(tmp_path.iterdir()) == []  # neither the folder nor its partial twin
 
 
-def test_sigkill_leaves_nothing_that_blocks_a_rerun(tmp_path):
-    out = tmp_path / "out"
+def _sigkill_experiment(out: Path) -> None:
+    """Start a long experiment into `out` and SIGKILL it once its work has begun."""
     proc = subprocess.Popen([sys.executable, "-m", "mavswarm", "experiment", "d2d-vs-bs",
                              "--runs", "300", "--out", str(out), "--quiet"], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        _wait_for(lambda: bool(_partials(tmp_path)))
+        _wait_for(lambda: bool(_partials(out.parent)))
     finally:
         proc.kill()
         proc.wait()
+
+
+def test_sigkill_leaves_nothing_that_blocks_a_rerun(tmp_path):
+    out = tmp_path / "out"
+    _sigkill_experiment(out)
     left = _partials(tmp_path)
     assert left and out.is_dir() and list(out.iterdir()) == []  # what SIGKILL leaves
     # another run in the same parent sweeps a stale partial (unowned, older than the grace)
@@ -177,14 +182,7 @@ def test_sigkill_leaves_nothing_that_blocks_a_rerun(tmp_path):
     assert r.returncode == 0, r.stderr
     assert _partials(tmp_path) == []
     # ...and the same folder is usable again at once
-    proc = subprocess.Popen([sys.executable, "-m", "mavswarm", "experiment", "d2d-vs-bs",
-                             "--runs", "300", "--out", str(out), "--quiet"], cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        _wait_for(lambda: bool(_partials(tmp_path)))
-    finally:
-        proc.kill()
-        proc.wait()
+    _sigkill_experiment(out)
     r = mavswarm("simulate", small_mission(tmp_path), "--out", str(out), "--quiet")
     assert r.returncode == 0, r.stderr
     assert (out / "summary.json").is_file() and _partials(tmp_path) == []
