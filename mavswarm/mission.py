@@ -103,8 +103,13 @@ class OriginSpec:
 @dataclass(frozen=True)
 class FlightSpec:
     """Live flight: each vehicle flies at takeoff_alt_m + index * altitude_step_m (its own
-    layer, so a converging swarm cannot collide); a setpoint is reached within
-    arrival_tolerance_m; a round waits at most round_timeout_s (wall clock)."""
+    layer, so a converging swarm cannot collide), or with `altitude_layers: N` at
+    takeoff_alt_m + (index mod N) * altitude_step_m (shared layers: a real flight then needs
+    horizontal separation); no layer may exceed max_alt_m (above home; 120 m, the usual legal
+    ceiling). A setpoint is reached within arrival_tolerance_m; a round waits at most
+    round_timeout_s (wall clock). After start-up at least min_live_fraction of the swarm must be
+    flying, or the mission lands what it has and fails. Landing is retried until every vehicle
+    is confirmed landed and disarmed, for at most land_timeout_s (wall clock)."""
 
     takeoff_alt_m: float = 10.0
     altitude_step_m: float = 2.0
@@ -113,15 +118,44 @@ class FlightSpec:
     setpoint_rate_hz: float = 10.0
     heartbeat_timeout_s: float = 3.0
     connect_timeout_s: float = 20.0
+    max_alt_m: float = 120.0
+    altitude_layers: int | None = None
+    min_live_fraction: float = 0.9
+    land_timeout_s: float = 120.0
 
     def __post_init__(self) -> None:
         for name in ("takeoff_alt_m", "arrival_tolerance_m", "round_timeout_s",
-                     "heartbeat_timeout_s", "connect_timeout_s"):
+                     "heartbeat_timeout_s", "connect_timeout_s", "max_alt_m", "land_timeout_s"):
             _check(getattr(self, name) > 0, f"flight.{name}", getattr(self, name), "must be > 0")
         _check(self.altitude_step_m >= 0, "flight.altitude_step_m", self.altitude_step_m,
                "must be >= 0")
         _check(self.setpoint_rate_hz >= 2, "flight.setpoint_rate_hz", self.setpoint_rate_hz,
                "must be >= 2 (PX4 leaves OFFBOARD below that)")
+        if self.altitude_layers is not None:
+            _check(self.altitude_layers >= 1, "flight.altitude_layers", self.altitude_layers,
+                   "must be >= 1")
+        _check(0 <= self.min_live_fraction <= 1, "flight.min_live_fraction",
+               self.min_live_fraction, "must be in [0, 1]")
+
+    def layer_alt_m(self, index: int) -> float:
+        """Altitude above home of vehicle `index`'s layer."""
+        k = index if self.altitude_layers is None else index % self.altitude_layers
+        return self.takeoff_alt_m + k * self.altitude_step_m
+
+    def check_layers(self, count: int) -> None:
+        """Raise MissionError when the highest of `count` vehicles' layers exceeds max_alt_m."""
+        layers = count if self.altitude_layers is None else min(count, self.altitude_layers)
+        top = self.layer_alt_m(layers - 1)
+        if top <= self.max_alt_m:
+            return
+        fit = (1 + int((self.max_alt_m - self.takeoff_alt_m) // self.altitude_step_m)
+               if self.takeoff_alt_m <= self.max_alt_m and self.altitude_step_m > 0 else 0)
+        raise MissionError(
+            f"flight.max_alt_m: the top altitude layer is {top:g} m above home ({layers} layers "
+            f"from {self.takeoff_alt_m:g} m, {self.altitude_step_m:g} m apart), above the "
+            f"ceiling of {self.max_alt_m:g} m; only {fit} layer(s) fit: set "
+            f"flight.altitude_layers <= {fit} (shared layers need horizontal separation), a "
+            "smaller altitude_step_m, or a higher max_alt_m")
 
 
 @dataclass(frozen=True)
@@ -143,10 +177,12 @@ class EmulateSpec:
 
 @dataclass(frozen=True)
 class ConnectSpec:
-    """One real vehicle: a pymavlink-style URL and, on a shared link, its system id."""
+    """One real vehicle: a pymavlink- or MAVSDK-style URL, on a shared link its system id,
+    and its autopilot's component id (telemetry from any other component is dropped)."""
 
     url: str
     sysid: int | None = None
+    compid: int = 1
 
     def __post_init__(self) -> None:
         _check(bool(self.url.strip()), "vehicles.connect.url", self.url, "must not be empty")
@@ -159,6 +195,8 @@ class ConnectSpec:
         if self.sysid is not None:
             _check(1 <= self.sysid <= 255, "vehicles.connect.sysid", self.sysid,
                    "must be in [1, 255]")
+        _check(1 <= self.compid <= 255, "vehicles.connect.compid", self.compid,
+               "must be in [1, 255]")
 
 
 @dataclass(frozen=True)
@@ -211,6 +249,7 @@ class Mission:
         if self.signing_key is not None:
             _check(re.fullmatch(r"[0-9a-fA-F]{64}", self.signing_key) is not None,
                    "signing_key", self.signing_key, "must be 64 hex digits (32 bytes)")
+        self.flight.check_layers(self.agents.count)
         if self.vehicles.connect:
             _check(len(self.vehicles.connect) == self.agents.count, "vehicles.connect",
                    len(self.vehicles.connect), f"must list agents.count ({self.agents.count}) "

@@ -4,7 +4,9 @@ Ports follow PX4 SITL's offboard/API link: vehicle i sends to host:(base_port + 
 on (listen_base_port + i), listen_base_port defaulting to base_port + 40; sockets bind to
 `bind_host` (default `host`; e.g. "0.0.0.0" to serve another machine). Explicit
 `listen_ports` (0 = OS-chosen) and `send_ports` (None entry = udpin: answer whoever last sent
-a valid MAVLink message) override the layout. Homes are north/east metres from `origin`:
+a valid MAVLink message) override the layout. `peer_only`: vehicle i accepts datagrams only
+from host:send_ports[i] and never sends anywhere else (the twin server's embedded fleet).
+Homes are north/east metres from `origin`:
 explicit `homes_ne_m`, or `layout` "grid" (rows of ceil(sqrt(N)) vehicles `spacing_m` apart,
 starting at the origin and growing north and east) or "random" (uniform in
 [0, area_m[0]] x [0, area_m[1]] north/east, seeded by `seed`).
@@ -65,6 +67,7 @@ class FleetConfig:
     signing_key: bytes | None = None
     stream_rates_hz: dict | None = None
     datalink_loss_action: int = 0  # NAV_DLL_ACT default: 0 off (PX4 SITL), 1 hold, 2 RTL, 3 land
+    peer_only: bool = False  # vehicle i talks only to host:send_ports[i] (an embedded fleet)
 
     def __post_init__(self) -> None:
         if not isinstance(self.count, int) or self.count < 1:
@@ -94,6 +97,8 @@ class FleetConfig:
         if self.datalink_loss_action not in (0, 1, 2, 3):
             _fail("datalink_loss_action", self.datalink_loss_action, "must be 0, 1, 2 or 3")
         self._check_lists()
+        if self.peer_only and any(p is None for p in self.sends()):
+            _fail("peer_only", True, "needs a send port for every vehicle")
         self.rates_hz()
         self.homes()
 

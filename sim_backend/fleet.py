@@ -12,8 +12,11 @@ the wall clock in lockstep. A heartbeat also goes out at least once per wall sec
 speed (MAVSDK times out after 3 s without one), e.g. in lockstep with a large slow fleet.
 
 Destinations: with a send port (PX4 layout) a vehicle sends there until the first valid MAVLink
-message arrives, then locks onto that sender for good, as a PX4 UDP link does
-(`shared/notes/px4.md`); in udpin mode (send port None) it answers whoever sent last.
+message arrives, then locks onto that sender for good, as a PX4 UDP link does; in udpin mode
+(send port None) it answers whoever sent last. With a signing key only a correctly signed
+frame can set or move a destination (an unsigned HEARTBEAT is read, but moves nothing). With
+`peer_only` a vehicle talks to its send port's address alone and drops every datagram from
+anywhere else (counted `rx_foreign_address`): the twin server's embedded fleet.
 
 Faults (thread-safe, any time): `kill(i)` silences vehicle i (no tx, rx dropped; it keeps being
 simulated) until `revive(i)`; `cut_link(i, s)` silences it for s simulated seconds;
@@ -213,11 +216,16 @@ class Fleet:
             self._on_datagram(i, data, addr)
 
     def _on_datagram(self, i: int, data: bytes, addr: tuple[str, int]) -> None:
+        if self.cfg.peer_only and addr != self._dest[i]:
+            self._faults[i]["rx_foreign_address"] += 1
+            return
         if self._silenced(i) or self._dropped(i):
             self._faults[i]["rx_dropped_fault"] += 1
             return
         replies, good = self.engine.receive(i, data, self._loss_now())
-        if good and (self._udpin[i] or not self._locked[i]):
+        if self.cfg.signing_key is not None:
+            good = self.engine.links[i].last_signed  # only signed frames may move the link
+        if good and not self.cfg.peer_only and (self._udpin[i] or not self._locked[i]):
             self._dest[i] = addr
             self._has_dest[i] = True
             self._locked[i] = True

@@ -134,6 +134,7 @@ class Link:
         self.mav.robust_parsing = True
         self.counts: Counter = Counter()
         self.signed = signing_key is not None
+        self.last_signed = 0  # correctly signed messages in the last datagram
         if signing_key is not None:  # unsigned input is let through and checked per message
             enable_signing(self.mav, signing_key, accept_unsigned=True)
 
@@ -146,6 +147,7 @@ class Link:
     def parse(self, data: bytes) -> list:
         """Decoded, acceptable messages of one datagram; everything else is counted and dropped."""
         self._reset()
+        self.last_signed = 0
         self.counts["rx_datagrams"] += 1
         try:
             msgs = self.mav.parse_buffer(data) or []
@@ -168,6 +170,7 @@ class Link:
             else:
                 self.counts["rx_messages"] += 1
                 good.append(m)
+        self.last_signed = sum(1 for m in good if m.get_signed()) if self.signed else 0
         return good
 
     def pack(self, msg: mavlink.MAVLink_message, seq: int) -> bytes:

@@ -82,8 +82,8 @@ def test_command_retry_then_ack_and_rejection_reported():
     assert results == ["TEMPORARILY_REJECTED"] and not q.busy
     assert q.log[-1].attempts == 2 and q.log[-1].result == "TEMPORARILY_REJECTED"
     q.push(176, (1, 6, 0), lambda r, t: results.append(r))
-    for t in (1.0, 1.6, 2.2, 2.8, 3.4):
-        q.poll(t)
+    sent_at = [t for t in (1.0, 1.6, 2.2, 2.8, 3.4, 4.0) if q.poll(t)]
+    assert sent_at == [1.0, 1.6, 2.8]  # resends back off: 0.5 s, then 0.75 s, ...
     assert results[-1] == "TIMEOUT" and q.log[-1].attempts == 3
     assert result_name(4) == "FAILED"
 

@@ -112,7 +112,8 @@ def test_arm_rejection_is_reported_with_its_mav_result_and_retried():
             _feed_heartbeat(s, t)
             sent = [m for m in s.poll(t) if m.get_type() == "COMMAND_LONG" and m.command == 400]
         s.handle(_from(mavlink2.MAVLink_command_ack_message(400, mavlink2.MAV_RESULT_DENIED)), t)
-    assert s.phase is Phase.FAILED and s.failure == "arm: DENIED"
+    # it was commanded to arm: it is landed (and confirmed down) like every vehicle that flew
+    assert s.phase is Phase.LANDING and s.failure == "arm: DENIED" and s.must_land
     rejected = [e for _, e in s.events if "rejected" in e]
     assert rejected == ["arm rejected: DENIED"] * 3
 

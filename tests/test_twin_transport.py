@@ -20,17 +20,31 @@ def hb_from(sysid: int) -> bytes:
         mavlink2.MAVLink_heartbeat_message(2, 12, 1, 0, 3, 3))
 
 
-def test_parse_urls():
+def test_parse_urls_pymavlink_and_mavsdk_forms():
     assert parse_url("udpin:0.0.0.0:14540") == Endpoint("udpin", "0.0.0.0", 14540)
     assert parse_url("udp:127.0.0.1:14541").kind == "udpin"
     assert parse_url("udpin:127.0.0.1:14540?peer=127.0.0.1:14580").peer == ("127.0.0.1", 14580)
     assert parse_url("udpout:127.0.0.1:14590") == Endpoint("udpout", "127.0.0.1", 14590)
-    assert parse_url("tcp:localhost:5760") == Endpoint("tcp", "localhost", 5760)
+    assert parse_url("tcp:localhost:5760") == Endpoint("tcp", "127.0.0.1", 5760)
     assert parse_url("/dev/ttyUSB0,57600") == Endpoint("serial", device="/dev/ttyUSB0", baud=57600)
     assert parse_url("serial:/dev/ttyACM0:115200").baud == 115200
-    for bad in ("udpin:14540", "bogus:1:2", "udpin:h:99999", "udpin:h:1?x=1", "/dev/tty,fast"):
-        with pytest.raises(ValueError, match="bad link URL"):
+    # MAVSDK forms name the same endpoints
+    assert parse_url("udpin://127.0.0.1:14540") == parse_url("udpin:127.0.0.1:14540")
+    assert parse_url("udpin://:14540") == Endpoint("udpin", "0.0.0.0", 14540)
+    assert parse_url("udpout://127.0.0.1:14580") == parse_url("udpout:127.0.0.1:14580")
+    assert parse_url("tcpout://127.0.0.1:5760") == Endpoint("tcp", "127.0.0.1", 5760)
+    assert parse_url("tcp://127.0.0.1:5760") == Endpoint("tcp", "127.0.0.1", 5760)
+    assert parse_url("tcpin://0.0.0.0:5760") == Endpoint("tcpin", "0.0.0.0", 5760)
+    assert parse_url("tcpin:127.0.0.1:5761").kind == "tcpin"
+    assert parse_url("serial:///dev/ttyUSB0:57600") == Endpoint("serial", device="/dev/ttyUSB0",
+                                                               baud=57600)
+    for bad in ("udpin:14540", "bogus:1:2", "udpin:h:99999", "udpin:h:1?x=1", "/dev/tty,fast",
+                "udpin://nowhere.example:14540", "udpout:127.0.0.1:0", "udpout::14540",
+                "tcpout://:5760", "serial://ttyUSB0:57600", "http://127.0.0.1:80",
+                "udpout:127.0.0.1:1?peer=127.0.0.1:2", "udp://256.1.1.1:14540"):
+        with pytest.raises(ValueError, match="bad link URL") as err:
             parse_url(bad)
+        assert repr(bad) in str(err.value)  # the error names the URL
 
 
 async def _collect(io: FleetIO, sends, until) -> None:

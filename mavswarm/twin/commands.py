@@ -1,8 +1,9 @@
 """MAVLink command handshake, sans-I/O: COMMAND_LONG out, COMMAND_ACK in, retries, results.
 
 One command is in flight per vehicle at a time (as MAVSDK does). A missing COMMAND_ACK is
-retried every `retry_s` up to `attempts` sends, with `confirmation` counting the resends;
-IN_PROGRESS keeps waiting; any other result ends the command and is recorded by name.
+retried after `retry_s`, then 1.5 times longer each time (up to 4 x), up to `attempts` sends,
+with `confirmation` counting the resends; IN_PROGRESS keeps waiting; any other result ends
+the command and is recorded by name.
 """
 
 from __future__ import annotations
@@ -97,8 +98,8 @@ class CommandQueue:
             if now - cmd.last_sent_s > self.in_progress_timeout_s:
                 self._finish(cmd, TIMEOUT, now)
             return []
-        if now - cmd.last_sent_s < self.retry_s:
-            return []
+        if now - cmd.last_sent_s < self.retry_s * min(4.0, 1.5 ** max(0, cmd.attempts_sent - 1)):
+            return []  # resends back off: retry_s, x1.5, x2.25, ... up to x4
         if cmd.attempts_sent >= self.attempts:
             self._finish(cmd, TIMEOUT, now)
             return self.poll(now)

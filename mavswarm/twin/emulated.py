@@ -4,13 +4,17 @@ By default the fleet runs in a child process (`emulator_proc`), so emulator and 
 not share one interpreter lock; `in_process=True` runs it as a thread of the server.
 
 Vehicles are placed where the offline engine would place run 0's agents (the core's
-`initial_positions` with the mission seed), listen on OS-chosen loopback ports in udpin mode
-(they answer whoever talks to them), and carry the mission's plume, noise and spill. The
-server reaches vehicle i at `udpout:127.0.0.1:<its port>`. Vehicles beyond 254 share system
-ids (each has its own port, so the links stay apart).
+`initial_positions` with the mission seed) and carry the mission's plume, noise and spill.
+Addressing: the server binds one loopback socket per vehicle first; vehicle i listens on an
+OS-chosen loopback port and talks only to its server socket (`peer_only`: datagrams from any
+other address are dropped, so nobody else can take a vehicle's link over), and the server's
+link accepts only vehicle i's address: `udpin:127.0.0.1:<server port>?peer=127.0.0.1:<vehicle
+port>`. Vehicles beyond 254 share system ids (each has its own port, so the links stay apart).
 """
 
 from __future__ import annotations
+
+import socket
 
 import numpy as np
 
@@ -25,12 +29,27 @@ def start_positions_xy(mission: Mission) -> np.ndarray:
     return initial_positions(mission.agents.count, mission.size_m, rng)[0]
 
 
+def _server_sockets(n: int) -> list[socket.socket]:
+    socks: list[socket.socket] = []
+    try:
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            socks.append(s)
+            s.bind(("127.0.0.1", 0))
+            s.setblocking(False)
+    except BaseException:
+        for s in socks:
+            s.close()
+        raise
+    return socks
+
+
 def start_fleet(mission: Mission, signing_key: bytes | None,
-                streams: tuple[tuple[int, float], ...],
-                in_process: bool = False) -> tuple[object, list[str], list[int]]:
+                streams: tuple[tuple[int, float], ...], in_process: bool = False,
+                ) -> tuple[object, list[str], list[int], list[socket.socket]]:
     """Start the fleet (a child process, or a thread of this one) with the twin's stream plan
-    `streams` ((message id, Hz) pairs) as its default rates; returns (fleet, urls, sysids).
-    The caller stops the fleet."""
+    `streams` ((message id, Hz) pairs) as its default rates; returns (fleet, urls, sysids,
+    the server's bound sockets). The caller stops the fleet and closes the sockets."""
     from mavswarm.twin.emulator_proc import ProcessFleet
     from sim_backend.fleet import Fleet, FleetConfig
     from sim_backend.streams import DEFAULT_RATES_HZ
@@ -43,18 +62,25 @@ def start_fleet(mission: Mission, signing_key: bytes | None,
     known = set(DEFAULT_RATES_HZ)
     rates = {mid: hz for mid, hz in streams if mid in known}
     chem_hz = rates.pop(251, 1.0)
+    socks = _server_sockets(n)
+    ports = [s.getsockname()[1] for s in socks]
     cfg = FleetConfig(
-        count=n, host="127.0.0.1", listen_ports=[0] * n, send_ports=[None] * n, sysids=sysids,
+        count=n, host="127.0.0.1", listen_ports=[0] * n, send_ports=ports, peer_only=True,
+        sysids=sysids,
         origin=(o.lat_deg, o.lon_deg, o.alt_m), homes_ne_m=homes[:, ::-1].copy(),
         speed_factor=em.speed_factor, lockstep=em.lockstep, physics_hz=em.physics_hz,
         spill_ne_m=(mission.spill.y_m, mission.spill.x_m), plume=mission.sensor.plume,
         sigma_m=mission.sensor.sigma_m, sensor_rate_hz=chem_hz, gps_noise_m=em.gps_noise_m,
         seed=mission.seed, signing_key=signing_key, stream_rates_hz=rates)
     fleet = Fleet(cfg) if in_process else ProcessFleet(cfg)
-    fleet.start()
     try:
-        urls = [f"udpout:{host}:{port}" for host, port in (fleet.endpoint(i) for i in range(n))]
+        fleet.start()
+        urls = [f"udpin:127.0.0.1:{sp}?peer={host}:{port}"
+                for sp, (host, port) in zip(ports, (fleet.endpoint(i) for i in range(n)),
+                                            strict=True)]
     except BaseException:
         fleet.stop()
+        for s in socks:
+            s.close()
         raise
-    return fleet, urls, sysids
+    return fleet, urls, sysids, socks

@@ -1,48 +1,98 @@
-"""All vehicle links of a mission: per-vehicle channels over dedicated or shared transports.
+"""All vehicle links of a mission: per-vehicle channels over dedicated or shared transports,
+and the two-way GCS bridge.
 
 A vehicle on its own URL gets its own transport and codec (`Link`), expecting its system id
 (or learning it from its first autopilot HEARTBEAT). Several vehicles listed with the same
-URL share one transport and codec (a radio or mavlink-router) and are demultiplexed by
-system id; frames from a sysid nobody owns are counted and dropped. Every accepted frame goes
-to the tlog (both directions) and, for what vehicles send, to the optional GCS mirror.
+URL share one transport and codec (one UDP port with many senders, a radio, mavlink-router)
+and are demultiplexed by system id; on a shared UDP port each vehicle is answered at the
+address its own frames come from (learned per sysid, re-learned only after that address has
+been silent for `READDRESS_S`). Frames from a sysid nobody owns, or from a component other than
+the vehicle's autopilot (`compid`, 1 unless configured), are counted and dropped. Every drop
+(address, framing, CRC, signature, sysid, component) is counted per link and in the round's
+counter. Every accepted frame goes to the tlog (both directions) and, for what vehicles send,
+to the GCS; what the GCS sends goes to the vehicle its target_system names (0 or no target:
+every vehicle), re-signed on signed links, and is reported to `on_gcs` (the twins note it).
 """
 
 from __future__ import annotations
 
+import socket
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavswarm.signing import enable_signing
 from mavswarm.twin.link import RX, TX, Link, Traffic
 from mavswarm.twin.tlog import TlogWriter
-from mavswarm.twin.transport import Endpoint, Transport, parse_url
+from mavswarm.twin.transport import (
+    Address,
+    Endpoint,
+    LinkOpenError,
+    Transport,
+    open_error,
+    parse_url,
+)
 
+__all__ = ["FleetIO", "LinkOpenError", "VehicleChannel"]
 OnMessage = Callable[[int, mavlink2.MAVLink_message], None]
+READDRESS_S = 3.0  # a shared port's vehicle may move to a new source address after this silence
 
 
 @dataclass
 class VehicleChannel:
-    """What the server holds per vehicle: its expected sysid, its counters and `send`."""
+    """What the server holds per vehicle: its expected sysid/compid, counters and `send`."""
 
     index: int
     sysid: int | None
+    compid: int = 1
     traffic: Traffic = field(default_factory=Traffic)
     link: Link | None = None
     transport: Transport | None = None
     shared_link: bool = False
+    addr: Address | None = None  # on a shared UDP port: where this vehicle's frames come from
+    addr_seen_s: float = -1e9
+    forwarder: mavlink2.MAVLink | None = None
 
     def send(self, msg: mavlink2.MAVLink_message) -> int:
         """Encode, count and send one message to this vehicle; returns its size in bytes."""
         buf = self.link.pack(msg)
         if self.shared_link:
             self.traffic.add(TX, msg.get_type(), len(buf))
-        self.transport.send(buf)
+        self._write(buf)
         return len(buf)
+
+    def _write(self, buf: bytes) -> None:
+        if self.transport.multi:
+            if self.addr is None:
+                self.link.drop("tx_no_peer")
+                return
+            self.transport.send(buf, self.addr)
+        else:
+            self.transport.send(buf)
+
+    def forward(self, msg: mavlink2.MAVLink_message, round_traffic: Traffic,
+                on_frame: Callable[[str, bytes], None] | None) -> None:
+        """Send a GCS's message to this vehicle under the GCS's own ids (re-signed if the link
+        signs), counted as this vehicle's TX."""
+        fwd = self.forwarder
+        fwd.srcSystem, fwd.srcComponent = msg.get_srcSystem(), msg.get_srcComponent()
+        buf = msg.pack(fwd)
+        fwd.seq = (fwd.seq + 1) % 256
+        self.traffic.add(TX, msg.get_type(), len(buf))
+        round_traffic.add(TX, msg.get_type(), len(buf))
+        if on_frame is not None:
+            on_frame(TX, buf)
+        self._write(buf)
 
 
 class FleetIO:
-    """Opens every link of the mission and routes decoded messages to `on_message(index, m)`."""
+    """Opens every link of the mission and routes decoded messages to `on_message(index, m)`.
+
+    `sockets`: pre-bound UDP sockets per vehicle (the embedded fleet sends to them); `peers`:
+    the only address each vehicle's link accepts (None entries: learn it).
+    """
 
     def __init__(
         self,
@@ -53,90 +103,160 @@ class FleetIO:
         signing_key: bytes | None = None,
         tlog: TlogWriter | None = None,
         gcs_forward: str | None = None,
+        compids: list[int] | None = None,
+        on_gcs: Callable[[mavlink2.MAVLink_message], None] | None = None,
+        sockets: list[socket.socket] | None = None,
+        decode: frozenset[int] | None = None,
     ) -> None:
         self.on_message = on_message
         self.round_traffic = round_traffic
         self.signing_key = signing_key
         self.tlog = tlog
+        self._early: list[bytes] | None = [] if tlog is None else None
+        self.on_gcs = on_gcs
+        self.decode = decode
         self.gcs: Transport | None = None
+        self.gcs_url = gcs_forward
         self.gcs_endpoint = parse_url(gcs_forward) if gcs_forward else None
+        self.gcs_link = Link(expected_sysid=None)
         self.gcs_frames = 0
+        self.gcs_to_vehicles = 0
         self.channels: list[VehicleChannel] = []
         self.transports: list[Transport] = []
         self.link_traffic: list[Traffic] = []  # per transport (drops of shared links live here)
+        self._sockets = sockets
         groups: dict[str, list[int]] = {}
         for i, (url, sysid) in enumerate(vehicles):
             groups.setdefault(url.strip(), []).append(i)
-            self.channels.append(VehicleChannel(i, sysid))
+            cid = compids[i] if compids is not None else 1
+            self.channels.append(VehicleChannel(i, sysid, cid))
         self._groups = groups
 
     async def open(self) -> None:
-        """Open all transports (and the GCS mirror)."""
-        if self.gcs_endpoint is not None:
-            self.gcs = Transport(self.gcs_endpoint, lambda _data: 0)
-            await self.gcs.open()
-        for url, members in self._groups.items():
-            ep = parse_url(url)
-            if len(members) == 1:
-                await self._open_dedicated(ep, self.channels[members[0]])
-            else:
-                await self._open_shared(ep, [self.channels[i] for i in members])
+        """Open all transports (and the GCS bridge); LinkOpenError names the failing URL."""
+        try:
+            if self.gcs_endpoint is not None:
+                self.gcs = Transport(self.gcs_endpoint, self._from_gcs,
+                                     self.gcs_link.traffic.drop)
+                await self._open_one(self.gcs, self.gcs_url)
+            for url, members in self._groups.items():
+                ep = parse_url(url)
+                if len(members) == 1:
+                    await self._open_dedicated(url, ep, self.channels[members[0]])
+                else:
+                    await self._open_shared(url, ep, [self.channels[i] for i in members])
+        except BaseException:
+            self.close()
+            raise
+
+    @staticmethod
+    async def _open_one(transport: Transport, url: str) -> None:
+        try:
+            await transport.open()
+        except OSError as exc:
+            raise open_error(url, transport.endpoint, exc) from None
+
+    def attach_tlog(self, tlog: TlogWriter) -> None:
+        """Start logging to `tlog` (frames seen before it existed are written first)."""
+        early, self._early = self._early or [], None
+        self.tlog = tlog
+        for frame in early:
+            tlog.write(frame)
 
     def _frame_hook(self, direction: str, frame: bytes) -> None:
         if self.tlog is not None:
             self.tlog.write(frame)
+        elif self._early is not None and len(self._early) < 100_000:
+            self._early.append(frame)
         if direction == RX and self.gcs is not None and self.gcs.send(frame):
             self.gcs_frames += 1
 
-    def _new_link(self, sysid: int | None, ep: Endpoint, traffic: Traffic) -> Link:
-        return Link(expected_sysid=sysid, signing_key=self.signing_key, datagram=ep.datagram,
-                    traffic=traffic, shared=self.round_traffic, on_frame=self._frame_hook)
+    def _new_link(self, sysid: int | None, compid: int | None, ep: Endpoint,
+                  traffic: Traffic) -> Link:
+        return Link(expected_sysid=sysid, expected_compid=compid, signing_key=self.signing_key,
+                    datagram=ep.datagram, traffic=traffic, shared=self.round_traffic,
+                    on_frame=self._frame_hook, decode=self.decode)
 
-    async def _open_dedicated(self, ep: Endpoint, ch: VehicleChannel) -> None:
-        link = self._new_link(ch.sysid, ep, ch.traffic)
+    def _forwarder(self) -> mavlink2.MAVLink:
+        mav = mavlink2.MAVLink(None, 255, 0)
+        if self.signing_key is not None:
+            enable_signing(mav, self.signing_key, link_id=1)
+        return mav
 
-        def on_data(data: bytes) -> int:
+    async def _open_dedicated(self, url: str, ep: Endpoint, ch: VehicleChannel) -> None:
+        link = self._new_link(ch.sysid, ch.compid, ep, ch.traffic)
+
+        def on_data(data: bytes, _addr: Address | None) -> int:
             msgs = link.receive(data)
             for m in msgs:
-                if link.expected_sysid is None and _is_autopilot_heartbeat(m):
+                if link.expected_sysid is None and _is_autopilot_heartbeat(m, ch.compid):
                     link.expected_sysid = ch.sysid = m.get_srcSystem()
-                self.on_message(ch.index, m)
-            return len(msgs)
+                self._deliver(ch, m)
+            return link.last_accepted
 
-        ch.link, ch.transport = link, Transport(ep, on_data, ch.traffic)
-        await self._start(ch.transport, ch.traffic)
+        sock = self._sockets[ch.index] if self._sockets is not None else None
+        ch.link, ch.forwarder = link, self._forwarder()
+        ch.transport = Transport(ep, on_data, link.drop, sock=sock)
+        await self._start(ch.transport, ch.traffic, url)
 
-    async def _open_shared(self, ep: Endpoint, members: list[VehicleChannel]) -> None:
+    async def _open_shared(self, url: str, ep: Endpoint, members: list[VehicleChannel]) -> None:
         traffic = Traffic()
-        link = self._new_link(None, ep, traffic)
+        link = self._new_link(None, None, ep, traffic)
         by_sysid: dict[int, VehicleChannel] = {}
         for k, ch in enumerate(members):
             ch.sysid = ch.sysid if ch.sysid is not None else k + 1
             by_sysid[ch.sysid] = ch
+        multi = ep.kind == "udpin"
 
-        def on_data(data: bytes) -> int:
-            msgs = link.receive(data)
-            for m in msgs:
-                ch = by_sysid.get(m.get_srcSystem())
-                if ch is None:
-                    traffic.drop("foreign_sysid")
-                    continue
-                ch.traffic.add(RX, m.get_type(), len(m.get_msgbuf()))
-                self.on_message(ch.index, m)
-            return len(msgs)
+        def on_data(data: bytes, addr: Address | None) -> int:
+            for m in link.receive(data, owners=by_sysid):  # counted per owner by the link
+                ch = by_sysid[m.get_srcSystem()]
+                if multi and addr is not None:
+                    self._learn_address(ch, addr)
+                self._deliver(ch, m)
+            return link.last_accepted
 
-        transport = Transport(ep, on_data, traffic)
+        transport = Transport(ep, on_data, link.drop, multi=multi)
         for ch in members:
             ch.link, ch.transport, ch.shared_link = link, transport, True
-        await self._start(transport, traffic)
+            ch.forwarder = self._forwarder()
+        await self._start(transport, traffic, url)
 
-    async def _start(self, transport: Transport, traffic: Traffic) -> None:
+    @staticmethod
+    def _learn_address(ch: VehicleChannel, addr: Address) -> None:
+        now = time.monotonic()
+        if ch.addr == addr:
+            ch.addr_seen_s = now
+        elif ch.addr is None or now - ch.addr_seen_s > READDRESS_S:
+            ch.addr, ch.addr_seen_s = addr, now
+        # else: a second address claims a sysid whose own address is alive: not followed
+
+    def _deliver(self, ch: VehicleChannel, m: mavlink2.MAVLink_message) -> None:
+        try:
+            self.on_message(ch.index, m)
+        except Exception:  # a message must never take the server down: count it
+            ch.link.drop("handler_error")
+
+    def _from_gcs(self, data: bytes, _addr: Address | None) -> int:
+        """The GCS's frames: to the vehicle named by target_system (0: all of them)."""
+        msgs = self.gcs_link.receive(data)
+        for m in msgs:
+            if self.on_gcs is not None:
+                self.on_gcs(m)
+            target = getattr(m, "target_system", 0)
+            for ch in self.channels:
+                if target == 0 or ch.sysid == target:
+                    ch.forward(m, self.round_traffic, self._frame_hook)
+                    self.gcs_to_vehicles += 1
+        return len(msgs)
+
+    async def _start(self, transport: Transport, traffic: Traffic, url: str) -> None:
         self.transports.append(transport)
         self.link_traffic.append(traffic)
-        await transport.open()
+        await self._open_one(transport, url)
 
     def drops(self) -> Traffic:
-        """All drops over all links (address, framing, CRC, signature, sysid)."""
+        """All drops over all links (address, framing, CRC, signature, sysid, component)."""
         total = Traffic()
         seen: set[int] = set()
         for t in [*self.link_traffic, *(c.traffic for c in self.channels)]:
@@ -152,10 +272,13 @@ class FleetIO:
             t.close()
         if self.gcs is not None:
             self.gcs.close()
+        if self._sockets is not None:
+            for s in self._sockets:
+                s.close()
 
 
-def _is_autopilot_heartbeat(m: mavlink2.MAVLink_message) -> bool:
-    return (m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1
+def _is_autopilot_heartbeat(m: mavlink2.MAVLink_message, compid: int = 1) -> bool:
+    return (m.get_type() == "HEARTBEAT" and m.get_srcComponent() == compid
             and m.autopilot != mavlink2.MAV_AUTOPILOT_INVALID)
 
 

@@ -6,6 +6,12 @@ Every frame that goes in or out is counted per direction, message type and bytes
 key is set, a system id that is not the vehicle's) are counted per kind and dropped, never
 raised. Datagram links (UDP) parse each datagram on its own, so a truncated or hostile
 datagram cannot corrupt the next one; stream links (TCP, serial) keep the parser buffer.
+
+Ingest fast path (unsigned UDP links with a `decode` set): a frame whose message id the twin
+does not read is only framed, CRC-checked (fastcrc) and counted from its header, never
+decoded; that is what lets a Python server absorb PX4's telemetry firehose. Message ids the
+dialect does not know (PX4 sends 8, 380, 411, 436 from newer dialects) are counted as
+`UNKNOWN_<id>` messages (not drops) and logged.
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavswarm.signing import enable_signing
@@ -83,16 +90,19 @@ class Link:
     """A MAVLink 2 codec for one link, counting into `traffic` and an optional shared counter.
 
     `expected_sysid`: frames from any other system id are dropped (counted "foreign_sysid");
-    None accepts every sysid (a shared link demultiplexes afterwards). `signing_key` (32 bytes):
-    outgoing frames are signed, and unsigned or wrongly signed incoming frames are dropped.
-    `on_frame(direction, raw_bytes)` sees every accepted frame (used by the tlog and the GCS
-    mirror).
+    None accepts every sysid (a shared link passes `owners` to `receive` instead).
+    `expected_compid`: only that component of the vehicle is accepted ("foreign_compid").
+    `decode`: message ids to decode (None: all); others are counted from the header.
+    `signing_key` (32 bytes): outgoing frames are signed, and unsigned or wrongly signed
+    incoming frames are dropped. `on_frame(direction, raw_bytes)` sees every accepted frame
+    (the tlog and the GCS bridge).
     """
 
     def __init__(
         self,
         *,
         expected_sysid: int | None = None,
+        expected_compid: int | None = None,
         src_system: int = 255,
         src_component: int = 190,
         signing_key: bytes | None = None,
@@ -101,10 +111,14 @@ class Link:
         traffic: Traffic | None = None,
         shared: Traffic | None = None,
         on_frame: Callable[[str, bytes], None] | None = None,
+        decode: frozenset[int] | None = None,
     ) -> None:
         self.mav = mavlink2.MAVLink(None, src_system, src_component)
         self.mav.robust_parsing = True
         self.expected_sysid = expected_sysid
+        self.expected_compid = expected_compid
+        self.decode = None if signing_key is not None else decode  # signed: verify everything
+        self.last_accepted = 0
         self.datagram = datagram
         self.traffic = traffic if traffic is not None else Traffic()
         self.shared = shared
@@ -112,18 +126,30 @@ class Link:
         if signing_key is not None:
             enable_signing(self.mav, signing_key, link_id)
 
-    def _drop(self, kind: str, count: int = 1) -> None:
+    def drop(self, kind: str, count: int = 1) -> None:
+        """Count `count` dropped frames of `kind` here and in the shared (round) counter."""
         self.traffic.drop(kind, count)
         if self.shared is not None:
             self.shared.drop(kind, count)
 
-    def _count(self, direction: str, msg_type: str, nbytes: int) -> None:
+    _drop = drop
+
+    def _count(self, direction: str, msg_type: str, nbytes: int, owner=None) -> None:
         self.traffic.add(direction, msg_type, nbytes)
         if self.shared is not None:
             self.shared.add(direction, msg_type, nbytes)
+        if owner is not None:
+            owner.traffic.add(direction, msg_type, nbytes)
 
-    def receive(self, data: bytes) -> list[mavlink2.MAVLink_message]:
-        """Decode `data` (one datagram or a chunk of a stream); return the accepted messages."""
+    def receive(self, data: bytes, owners: dict | None = None) -> list[mavlink2.MAVLink_message]:
+        """Decode `data` (one datagram or a chunk of a stream); return the accepted messages.
+
+        `owners` (shared links): sysid -> the vehicle's channel (with `.traffic`, `.compid`);
+        frames of any other sysid are dropped. `last_accepted` counts every accepted frame,
+        decoded or counted from its header.
+        """
+        self._owners = owners
+        self.last_accepted = 0
         if self.datagram:
             return self._receive_datagram(data)
         mav = self.mav
@@ -133,60 +159,115 @@ class Link:
             msgs = []
             self._drop("malformed")
             self._reset_parser()
-        if self.datagram and mav.buf_len() > 0:
-            self._drop("truncated")
-            self._reset_parser()
         out: list = []
         for m in msgs:
             if m.get_type() == "BAD_DATA":
                 self._drop(drop_kind(getattr(m, "reason", "")))
             else:
-                self._accept(m, out)
+                owner = None
+                if self._owners is not None:
+                    owner = self._source(m.get_srcSystem(), m.get_srcComponent())
+                    if owner is False:
+                        continue
+                self._accept(m, out, owner)
         return out
 
     def _receive_datagram(self, data: bytes) -> list[mavlink2.MAVLink_message]:
-        """A datagram holds whole frames: split them by their headers and hand each to the
-        codec's `decode` (CRC, signature, payload), skipping the byte-wise stream parser."""
-        out = []
+        """A datagram holds whole frames: split them by their headers; decode (CRC,
+        signature, payload) those the twin reads, count the others from the header."""
+        out: list = []
         n = len(data)
         i = 0
         decode = self.mav.decode
         while i < n:
             magic = data[i]
-            if magic == 0xFD and i + 3 <= n:
+            if magic == 0xFD and i + 10 <= n:
                 size = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
-            elif magic == 0xFE and i + 2 <= n:
+                sysid, compid = data[i + 5], data[i + 6]
+                msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+            elif magic == 0xFE and i + 6 <= n:
                 size = 8 + data[i + 1]
+                sysid, compid, msgid = data[i + 3], data[i + 4], data[i + 5]
             else:
                 j = i + 1
                 while j < n and data[j] not in (0xFD, 0xFE):
                     j += 1
-                self._drop("not_mavlink")
+                self._drop("not_mavlink" if magic not in (0xFD, 0xFE) else "truncated")
                 i = j
                 continue
             if i + size > n:
                 self._drop("truncated")
                 break
+            owner = self._source(sysid, compid)
+            if owner is False:
+                i += size
+                continue
+            if self.decode is not None and msgid not in self.decode:
+                self._count_header(data, i, size, magic, msgid, owner)
+                i += size
+                continue
             try:
                 m = decode(bytearray(data[i : i + size]))
             except Exception as exc:  # MAVError and friends: bad CRC, signature, layout
                 self._drop(drop_kind(str(getattr(exc, "message", exc))))
-                i += 1 if magic not in (0xFD, 0xFE) else size
+                i += size
                 continue
             i += size
-            self._accept(m, out)
+            self._accept(m, out, owner)
         return out
 
-    def _accept(self, m: mavlink2.MAVLink_message, out: list) -> None:
+    def _source(self, sysid: int, compid: int):
+        """The owner channel (None on a dedicated link) or False for a dropped source."""
+        owner = None
+        if self._owners is not None:
+            owner = self._owners.get(sysid)
+            if owner is None:
+                self._drop("foreign_sysid")
+                return False
+            if compid != owner.compid:
+                self._drop("foreign_compid")
+                return False
+        elif self.expected_sysid is not None:
+            if sysid != self.expected_sysid:
+                self._drop("foreign_sysid")
+                return False
+            if self.expected_compid is not None and compid != self.expected_compid:
+                self._drop("foreign_compid")
+                return False
+        return owner
+
+    def _count_header(self, data: bytes, i: int, size: int, magic: int, msgid: int,
+                      owner) -> None:
+        """Count a frame the twin does not read: CRC-checked when the dialect knows its id."""
+        frame = data[i : i + size]
+        cls = mavlink2.mavlink_map.get(msgid)
+        if cls is None:
+            name = f"UNKNOWN_{msgid}"
+        else:
+            end = size - (13 if magic == 0xFD and data[i + 2] & 1 else 0) - 2
+            crc = mcrf4xx(frame[1:end] + bytes((cls.crc_extra,)), 0xFFFF)
+            if crc != (frame[end] | frame[end + 1] << 8):
+                self._drop("bad_crc")
+                return
+            name = cls.msgname
+        self.last_accepted += 1
+        self._count(RX, name, size, owner)
+        if self.on_frame is not None:
+            self.on_frame(RX, bytes(frame))
+
+    def _accept(self, m: mavlink2.MAVLink_message, out: list, owner=None) -> None:
         mtype = m.get_type()
-        if mtype == "UNKNOWN" or mtype.startswith("UNKNOWN_"):
-            self._drop("unknown_msgid")
-            return
-        if self.expected_sysid is not None and m.get_srcSystem() != self.expected_sysid:
-            self._drop("foreign_sysid")
-            return
         raw = m.get_msgbuf()
-        self._count(RX, mtype, len(raw))
+        if mtype == "UNKNOWN" or mtype.startswith("UNKNOWN_"):  # a newer dialect's message
+            self.last_accepted += 1
+            self._count(RX, f"UNKNOWN_{m.get_msgId()}", len(raw), owner)
+            if self.on_frame is not None:
+                self.on_frame(RX, bytes(raw))
+            return
+        if not self.datagram and self._source(m.get_srcSystem(), m.get_srcComponent()) is False:
+            return
+        self.last_accepted += 1
+        self._count(RX, mtype, len(raw), owner)
         if self.on_frame is not None:
             self.on_frame(RX, bytes(raw))
         out.append(m)

@@ -4,7 +4,13 @@ Round t: the scheme and PSO step run on the reports the round before collected (
 functions, runs = 1, targets clamped to the map); each vehicle the core moves gets one new
 setpoint (SET_POSITION_TARGET_GLOBAL_INT), the others hold theirs; then the loop waits until
 every live vehicle has a fresh report (a reading taken after it reached its setpoint), or the
-round timeout (wall clock) marks it stale for the next round.
+round timeout (wall clock) marks it stale for the next round. A vehicle stale for
+`STALE_SKIP_ROUNDS` rounds in a row (it heartbeats but its sensor or position stream failed)
+is no longer waited for: it holds, is counted in `skipped`, and is waited for again as soon
+as it reports; one bad sensor cannot slow the swarm down to `round_timeout_s` per round.
+
+The stop criterion and `within` count the mission's whole swarm: a lost or failed vehicle is
+not within the radius (`live` is reported beside it); distances average the live vehicles.
 
 Decision messages of round t, measured: the setpoints of round t plus the reports collected
 after them (for `dt` that is the scheme's own radio traffic, 2I per round). Everything else
@@ -51,19 +57,24 @@ class RoundsResult:
     """What the loop did: rounds flown, why it stopped, model transmissions, final metrics."""
 
     rounds: int = 0
-    stop_reason: str = "round limit"
+    stop_reason: str = ""
     model_tx: int = 0
     decision_msgs: int = 0
     final: dict = field(default_factory=dict)
     reached_round: int | None = None
 
 
+STALE_SKIP_ROUNDS = 3
+
+
 class RoundLoop:
     """Runs the mission's rounds over the twins; records each round in the run folder."""
 
     def __init__(self, mission: Mission, twins: Twins, folder: RunFolder, origin,
-                 traffic: Traffic, progress: bool = True) -> None:
+                 traffic: Traffic, progress: bool = True, tlog=None) -> None:
         self.m = mission
+        self.tlog = tlog
+        self.timed_out = False
         self.twins = twins
         self.folder = folder
         self.origin = origin
@@ -144,6 +155,8 @@ class RoundLoop:
             sent = self._send_targets(out.target_m, out.move & snap.live)
             snap = await self._collect(self.twins.live())
             self._record(t, snap, model_tx=int(out.tx[0]), setpoints=sent)
+        else:
+            self.result.stop_reason = "round limit"
         return self.result
 
     async def _start_positions(self) -> Snapshot:
@@ -190,7 +203,20 @@ class RoundLoop:
     async def _collect(self, members: list[int]) -> Snapshot:
         if not members:
             raise NoVehiclesError("no vehicle is live")
-        await self.twins.wait_reports(members, self.m.flight.round_timeout_s)
+        ss = self.twins.sessions
+        wait = [i for i in members if ss[i].stale_rounds < STALE_SKIP_ROUNDS]
+        self.timed_out = not await self.twins.wait_reports(wait, self.m.flight.round_timeout_s)
+        now = self.twins.clock.now()
+        for i in members:
+            s = ss[i]
+            if s.report is not None:
+                if s.stale_rounds >= STALE_SKIP_ROUNDS:
+                    s.events.append((now, "reporting again"))
+                s.stale_rounds = 0
+            elif s.ready:
+                s.stale_rounds += 1
+                if s.stale_rounds == STALE_SKIP_ROUNDS:
+                    s.events.append((now, "stale: no longer waited for"))
         return self.snapshot()
 
     # ---- records ------------------------------------------------------------------------
@@ -198,6 +224,9 @@ class RoundLoop:
         met = round_metrics(snap.pos_m, np.asarray(self.m.spill_m), self.m.metrics.arrival_radius_m,
                             present=snap.live)
         final = {k: float(v[0]) for k, v in met.items()}
+        live = int(snap.live.sum())
+        final["within"] *= live / snap.live.shape[1]  # of the mission's swarm, not of the live
+        final["live"] = live
         self.result.final = final
         self.result.rounds = t
         self.result.model_tx += model_tx
@@ -219,8 +248,13 @@ class RoundLoop:
             "tx_bytes": tx[1], "background_msgs": rx[0] + tx[0] - dec_msgs,
             "background_bytes": rx[1] + tx[1] - dec_bytes,
             "dropped": sum(self.traffic.drops.values()),
+            "skipped": sum(1 for s in self.twins.sessions
+                           if s.ready and s.stale_rounds >= STALE_SKIP_ROUNDS),
+            "timed_out": int(self.timed_out) if t > 0 else 0,
         }
         self.folder.add_round(row, self._traj_rows(t, snap))
+        if self.tlog is not None:
+            self.tlog.flush()  # at least once per round; raises a failed write (full disk)
         if self.progress:
             print(f"\rround {t:4d}/{self.m.rounds}  mean {final['mean_m']:7.2f} m  "
                   f"within {final['within']:5.1%}  tx {self.result.model_tx:7d}  "

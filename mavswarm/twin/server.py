@@ -1,20 +1,23 @@
 """`run_mission`: the MEC twin server end to end.
 
-Start the embedded emulator fleet (`vehicles.emulate`) or take the mission's URLs
-(`vehicles.connect`), open one link per vehicle, bring every vehicle up (heartbeat, streams,
-health, arm, take-off to its altitude layer, setpoint stream, OFFBOARD), fly the rounds, then
-hold + land + disarm and write the run folder. SIGINT / SIGTERM land the swarm too, flush the
-files and return 130 / 143; vehicles that never answer make it return 2 with their list.
+Open one link per vehicle (`vehicles.connect`, or the embedded emulator fleet for
+`vehicles.emulate`), then the run folder; bring the vehicles up in paced waves (heartbeat,
+streams, health, arm, take-off to the altitude layer, setpoint stream, OFFBOARD), fly the
+rounds. Whatever ends the mission (the stop criterion, the budget, the round limit, a start-up
+failure, SIGINT / SIGTERM, an exception), the outermost scope then lands every vehicle this
+server ever armed or commanded to take off and retries until each is confirmed landed and
+disarmed or the landing timeout passes; each vehicle's end state goes to summary.json and the
+closing line, and a vehicle not confirmed down makes the exit code non-zero.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import signal
 import sys
 import time
-from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,19 +25,24 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavswarm.mission import Mission
-from mavswarm.twin.fleet_io import FleetIO
+from mavswarm.twin.fleet_io import FleetIO, LinkOpenError
 from mavswarm.twin.frames import mission_origin
 from mavswarm.twin.link import Traffic, signing_key_from_hex
 from mavswarm.twin.results import RunFolder
 from mavswarm.twin.rounds import NoVehiclesError, RoundLoop, RoundsResult
-from mavswarm.twin.summary import build_summary
+from mavswarm.twin.startup import startup_failures
+from mavswarm.twin.summary import build_summary, closing_line
 from mavswarm.twin.tlog import TlogWriter
-from mavswarm.twin.twins import Clock, Twins, landed, settled
-from mavswarm.twin.vehicle_session import SessionConfig, VehicleSession
+from mavswarm.twin.twins import Clock, Twins, down, settled
+from mavswarm.twin.vehicle_session import TWIN_DECODES, SessionConfig, VehicleSession
 
-EXIT_OK, EXIT_BAD_INPUT, EXIT_SIGINT, EXIT_SIGTERM = 0, 2, 130, 143
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_NOT_DOWN = 0, 1, 2, 3
+EXIT_SIGINT, EXIT_SIGTERM = 130, 143
 # streams the twin does not use are turned off on its link (per link, PX4 keeps other links)
 UNUSED_STREAMS = (30, 31, 32, 36, 83, 85, 87, 105, 132, 141, 147, 331, 24, 242)
+# what a GCS on the forward port shows beyond positions: kept on (Hz) when gcs_forward is set
+GCS_STREAMS = ((mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT, 1.0), (mavlink2.MAVLINK_MSG_ID_ATTITUDE, 2.0),
+               (mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS, 0.5))
 # read only at start-up (health) and landing (landed state): slow them down (vehicle time)
 SLOW_STREAMS = ((mavlink2.MAVLINK_MSG_ID_SYS_STATUS, 0.5),
                 (mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 0.5))
@@ -45,26 +53,30 @@ class TwinOptions:
     """Server knobs that are not part of the mission (benchmarks and tests tune them).
 
     telemetry_hz: GLOBAL_POSITION_INT and CHEM rate asked of each vehicle (vehicle time);
-    land_wait_s: how long (wall) to wait for touchdown after the mission or a signal;
-    startup_timeout_s: wall-clock cap on bringing the swarm up; stream_off: also turn off the
+    land_wait_s: landing timeout (wall), None = the mission's flight.land_timeout_s;
+    startup_timeout_s: wall-clock cap on bringing the swarm up; startup_wave: at most this many
+    vehicles between ARM and OFFBOARD at once (0 = all); stream_off: also turn off the
     streams the twin does not read (on its own link only).
     """
 
     telemetry_hz: float = 5.0
-    land_wait_s: float = 60.0
+    land_wait_s: float | None = None
     startup_timeout_s: float = 300.0
+    startup_wave: int = 50
     tick_s: float = 0.02
     stream_off: bool = True
     on_round: Callable[[int, object], None] | None = None  # (round, fleet or None): tests' faults
+    on_land: Callable[[object], None] | None = None  # (fleet or None) when landing starts
     emulator_in_process: bool = False  # True: the fleet runs as a thread of the server
 
 
 class MissionAbortError(RuntimeError):
     """The mission cannot go on; `code` is the exit code."""
 
-    def __init__(self, code: int, message: str) -> None:
+    def __init__(self, code: int, message: str, reason: str = "start-up failed") -> None:
         super().__init__(message)
         self.code = code
+        self.reason = reason
 
 
 class Stopper:
@@ -91,13 +103,15 @@ def run_mission(mission: Mission, out_dir: Path, progress: bool = True,
 
 
 def layer_alt_m(mission: Mission, index: int) -> float:
-    """Vehicle `index`'s altitude above its home: its own layer."""
-    return mission.flight.takeoff_alt_m + index * mission.flight.altitude_step_m
+    """Vehicle `index`'s altitude above its home: its own layer (or one of N shared)."""
+    return mission.flight.layer_alt_m(index)
 
 
 def stream_plan(mission: Mission, opts: TwinOptions) -> tuple[tuple[int, float], ...]:
     """(message id, rate Hz in vehicle time; 0 = off) the twin asks of every vehicle."""
-    streams = tuple((mid, 0.0) for mid in UNUSED_STREAMS) if opts.stream_off else ()
+    keep = dict(GCS_STREAMS) if mission.gcs_forward else {}
+    streams = tuple((mid, keep.get(mid, 0.0)) for mid in UNUSED_STREAMS) if opts.stream_off \
+        else ()
     streams += SLOW_STREAMS
     streams += ((mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, opts.telemetry_hz),)
     if mission.sensor.source == "vehicle":
@@ -135,83 +149,89 @@ def _install_signals(stop: Stopper) -> list[int]:
 async def _run(mission: Mission, out_dir: Path, progress: bool, opts: TwinOptions) -> int:
     stop = Stopper()
     installed = _install_signals(stop)
-    folder = RunFolder(out_dir)
-    tlog = TlogWriter(folder.tlog_path)
-    traffic = Traffic()
-    ctx = _Context(mission, folder, tlog, traffic, opts, progress, stop)
-    folder.write_summary(build_summary(ctx))
+    ctx = _Context(mission, out_dir, opts, progress, stop)
     try:
-        return await ctx.fly_all()
-    except (OSError, ValueError, RuntimeError) as exc:  # a port in use, a bad URL, no emulator
-        ctx.exit_code, ctx.message = EXIT_BAD_INPUT, f"cannot open the vehicle links: {exc}"
-        print(f"error: {ctx.message}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return await ctx.main()
     finally:
-        ctx.close()
-        folder.write_summary(build_summary(ctx))
-        folder.plot(mission.metrics.arrival_radius_m, f"{mission.name}: live ({ctx.mode})")
-        folder.close()
         loop = asyncio.get_running_loop()
         for sig in installed:
             loop.remove_signal_handler(sig)
-        if progress:
+        if progress and ctx.folder is not None:
             print(file=sys.stderr)
-            _print_outcome(ctx, out_dir)
-
-
-def _print_outcome(ctx, out_dir: Path) -> None:
-    """One closing line on stdout, like `mavswarm simulate` prints."""
-    res = ctx.loop.result if ctx.loop is not None else ctx.result
-    final = res.final or {}
-    lost = sum(1 for s in ctx.twins.sessions if s.lost) if ctx.twins is not None else 0
-    print(f"wrote {out_dir}: {res.rounds} rounds ({res.stop_reason}), "
-          f"{final.get('within', 0.0):.0%} within {ctx.mission.metrics.arrival_radius_m:g} m, "
-          f"mean {final.get('mean_m', float('nan')):.2f} m, {res.model_tx} model tx, "
-          f"{lost} vehicle(s) lost, exit {ctx.exit_code}")
+            print(closing_line(ctx, out_dir))
 
 
 class _Context:
-    """Everything one live run owns; closes it all in `close()`."""
+    """Everything one live run owns: links, fleet, run folder; closes it all in `close()`."""
 
-    def __init__(self, mission, folder, tlog, traffic, opts, progress, stop) -> None:
-        self.mission, self.folder, self.tlog, self.traffic = mission, folder, tlog, traffic
-        self.opts, self.progress, self.stop = opts, progress, stop
+    def __init__(self, mission: Mission, out_dir: Path, opts: TwinOptions, progress: bool,
+                 stop: Stopper) -> None:
+        self.mission, self.out_dir, self.opts, self.progress, self.stop = (
+            mission, out_dir, opts, progress, stop)
         self.mode = "emulate" if mission.vehicles.emulate is not None else "connect"
         self.origin = mission_origin(mission.origin.lat_deg, mission.origin.lon_deg,
                                      mission.origin.alt_m)
+        self.traffic = Traffic()
+        self.folder: RunFolder | None = None
+        self.tlog: TlogWriter | None = None
         self.fleet = None
         self.twins: Twins | None = None
         self.loop: RoundLoop | None = None
         self.urls: list[str] = []
+        self._sockets = None
         self.result = RoundsResult()
         self.exit_code: int | None = None
         self.message = ""
+        self.stop_reason = ""
+        self.stage = "opening the links"
+        self.end_states: dict[int, str] = {}
         self.t0 = time.monotonic()
 
-    async def fly_all(self) -> int:
-        key = signing_key_from_hex(self.mission.signing_key) if self.mission.signing_key else None
-        vehicles = self._vehicles(key)
-        sessions = [VehicleSession(i, sysid or 0, session_config(self.mission, i, self.opts))
-                    for i, (_, sysid) in enumerate(vehicles)]
-        self.twins = twins = Twins(sessions, Clock(), self.opts.tick_s)
-        twins.io = FleetIO(vehicles, twins.on_message, round_traffic=self.traffic,
-                           signing_key=key, tlog=self.tlog, gcs_forward=self.mission.gcs_forward)
-        await twins.io.open()
-        self.loop = RoundLoop(self.mission, twins, self.folder, self.origin, self.traffic,
-                              self.progress)
-        if self.fleet is not None:
-            self.loop.vehicle_clock = lambda: self.fleet.sim_time_s
-        if self.opts.on_round is not None:
-            self.loop.on_round = lambda t: self.opts.on_round(t, self.fleet)
-        ticker = asyncio.create_task(twins.tick_forever())
+    def _error(self, code: int, message: str) -> int:
+        self.exit_code, self.message = code, message
+        print(f"error: {message}", file=sys.stderr)
+        return code
+
+    async def main(self) -> int:
+        """Open links, then the run folder, then fly; close everything whatever happens."""
         try:
-            self.exit_code = await self._race(self._fly())
-            await self._land()
+            key = signing_key_from_hex(self.mission.signing_key) \
+                if self.mission.signing_key else None
+            try:
+                await self._open_links(key)
+            except LinkOpenError as exc:  # nothing flew, nothing is written
+                return self._error(EXIT_BAD_INPUT, str(exc))
+            try:
+                self.folder = RunFolder(self.out_dir)
+                self.tlog = TlogWriter(self.folder.tlog_path)
+                self.twins.io.attach_tlog(self.tlog)
+                self.folder.write_summary(build_summary(self))
+            except OSError as exc:
+                return self._error(EXIT_FAILED, f"cannot write the run folder {self.out_dir}: "
+                                                f"{exc}")
+            await self._fly_and_land()
+            return self.exit_code
         finally:
-            ticker.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await ticker
-        return self.exit_code
+            self.close()
+            self._write_outputs()
+
+    async def _open_links(self, key: bytes | None) -> None:
+        vehicles = self._vehicles(key)
+        compids = self._compids()
+        sessions = [VehicleSession(i, sysid or 0, session_config(self.mission, i, self.opts),
+                                   compid=compids[i])
+                    for i, (_, sysid) in enumerate(vehicles)]
+        self.twins = twins = Twins(sessions, Clock(), self.opts.tick_s, self.opts.startup_wave)
+        twins.io = FleetIO(vehicles, twins.on_message, round_traffic=self.traffic,
+                           signing_key=key, gcs_forward=self.mission.gcs_forward,
+                           compids=compids, on_gcs=twins.on_gcs_message,
+                           sockets=self._sockets, decode=TWIN_DECODES)
+        await twins.io.open()
+
+    def _compids(self) -> list[int]:
+        if self.mission.vehicles.emulate is not None:
+            return [1] * self.mission.agents.count
+        return [c.compid for c in self.mission.vehicles.connect]
 
     def _vehicles(self, key: bytes | None) -> list[tuple[str, int | None]]:
         m = self.mission
@@ -220,65 +240,157 @@ class _Context:
             return [(c.url, c.sysid) for c in m.vehicles.connect]
         from mavswarm.twin.emulated import start_fleet
 
-        self.fleet, self.urls, sysids = start_fleet(m, key, stream_plan(m, self.opts),
-                                                    self.opts.emulator_in_process)
+        try:
+            self.fleet, self.urls, sysids, self._sockets = start_fleet(
+                m, key, stream_plan(m, self.opts), self.opts.emulator_in_process)
+        except (OSError, RuntimeError) as exc:
+            raise LinkOpenError(f"cannot start the embedded emulator fleet: {exc}") from None
         return list(zip(self.urls, sysids, strict=True))
+
+    async def _fly_and_land(self) -> None:
+        """Fly; then, whatever happened, land (the outermost scope owns the landing)."""
+        twins = self.twins
+        self.loop = RoundLoop(self.mission, twins, self.folder, self.origin, self.traffic,
+                              self.progress, tlog=self.tlog)
+        if self.fleet is not None:
+            self.loop.vehicle_clock = lambda: self.fleet.sim_time_s
+        if self.opts.on_round is not None:
+            self.loop.on_round = lambda t: self.opts.on_round(t, self.fleet)
+        ticker = asyncio.create_task(twins.tick_forever())
+        code = EXIT_FAILED
+        try:
+            code = await self._race(self._fly())
+        finally:
+            try:
+                await self._land()
+            finally:
+                ticker.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await ticker
+                self.exit_code = self._judge_landing(code)
 
     async def _race(self, coro) -> int:
         """Run the mission until it ends or a signal arrives (then it is cancelled)."""
         task = asyncio.ensure_future(coro)
         waiter = asyncio.ensure_future(self.stop.event.wait())
-        await asyncio.wait({task, waiter}, return_when=asyncio.FIRST_COMPLETED)
-        waiter.cancel()
-        if not task.done():
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await task
+        try:
+            await asyncio.wait({task, waiter}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            waiter.cancel()
+            if not task.done():
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
+        if self.stop.event.is_set() and (task.cancelled() or not task.exception()):
             self.message = f"interrupted by {self.stop.signal_name}"
+            self.stop_reason = f"interrupted ({self.stop.signal_name})"
             return self.stop.code
         try:
             self.result = task.result()
             return EXIT_OK
         except MissionAbortError as exc:
-            self.message = str(exc)
-            print(f"error: {exc}", file=sys.stderr)
-            return exc.code
+            self.stop_reason = exc.reason
+            return self._error(exc.code, str(exc))
+        except Exception as exc:  # whatever failed, the vehicles land first (in the caller)
+            self.stop_reason = "error"
+            return self._error(EXIT_FAILED, f"{self.stage} failed: {_describe(exc)}")
 
     async def _fly(self) -> RoundsResult:
         twins, f = self.twins, self.mission.flight
+        n = len(twins.sessions)
+        need = max(1, math.ceil(f.min_live_fraction * n - 1e-9))
+        self.stage = "connecting"
         await twins.wait_phases(lambda s: s.ever_heard, f.connect_timeout_s)
-        silent = [s.index for s in twins.sessions if not s.ever_heard]
-        if silent:
-            listing = ", ".join(f"{i} ({self.urls[i]})" for i in silent[:20])
-            listing += f", ... ({len(silent) - 20} more)" if len(silent) > 20 else ""
-            raise MissionAbortError(EXIT_BAD_INPUT, f"{len(silent)} vehicle(s) never answered "
-                               f"within {f.connect_timeout_s:g} s: {listing}")
+        now = twins.clock.now()
+        for s in twins.sessions:
+            if not s.ever_heard:
+                s.give_up(f"never answered within {f.connect_timeout_s:g} s", now)
+        heard = sum(s.ever_heard for s in twins.sessions)
+        if heard < need:  # do not arm anything: the swarm cannot fly as planned
+            raise MissionAbortError(EXIT_BAD_INPUT, startup_failures(twins.sessions, heard, need,
+                                                                     "answered", self.urls))
+        self.stage = "start-up"
         await twins.wait_phases(settled, self.opts.startup_timeout_s)
-        if not twins.live():
-            why = Counter(s.failure or s.phase.value for s in twins.sessions)
-            listing = "; ".join(f"{n} x {reason}" for reason, n in why.most_common())
-            raise MissionAbortError(EXIT_BAD_INPUT, f"no vehicle became ready ({listing})")
+        now = twins.clock.now()
+        for s in twins.sessions:
+            if not settled(s):
+                s.give_up(f"start-up timed out in {s.phase.value}", now)
+        live = len(twins.live())
+        if live < need:
+            raise MissionAbortError(EXIT_BAD_INPUT, startup_failures(twins.sessions, live, need,
+                                                                     "ready", self.urls))
+        self.stage = "the round loop"
         try:
             return await self.loop.run()
         except NoVehiclesError as exc:
-            raise MissionAbortError(EXIT_BAD_INPUT, f"mission stopped: {exc}") from None
+            raise MissionAbortError(EXIT_FAILED, f"mission stopped: {exc}",
+                                    "no vehicle left") from None
 
     async def _land(self) -> None:
-        """Hold + land + disarm every vehicle; wait (bounded) for touchdown."""
+        """Land every vehicle that flew; retry until all are confirmed down, the landing
+        timeout passes, or a second signal says stop waiting."""
+        self.stage = "landing"
         twins = self.twins
         now = twins.clock.now()
+        twins.pending = set()
         for s in twins.sessions:
             s.start_landing(now)
-        waiter = asyncio.ensure_future(twins.wait_phases(landed, self.opts.land_wait_s))
+        if self.opts.on_land is not None:
+            self.opts.on_land(self.fleet)
+        timeout = self.opts.land_wait_s
+        timeout = self.mission.flight.land_timeout_s if timeout is None else timeout
+        waiter = asyncio.ensure_future(twins.wait_phases(down, timeout))
         hard = asyncio.ensure_future(self.stop.hard.wait())
-        await asyncio.wait({waiter, hard}, return_when=asyncio.FIRST_COMPLETED)
-        for t in (waiter, hard):
-            t.cancel()
-        twins.send_due()  # flush the last commands
+        try:
+            await asyncio.wait({waiter, hard}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for t in (waiter, hard):
+                t.cancel()
+            twins.send_due()  # flush the last commands
+
+    def _judge_landing(self, code: int) -> int:
+        """Record end states; a vehicle not confirmed down makes a clean exit non-zero."""
+        if self.twins is None:
+            return code
+        self.end_states = {s.index: s.end_state() for s in self.twins.sessions}
+        up = [(i, st) for i, st in self.end_states.items() if st in ("airborne", "unreachable")]
+        if not up:
+            return code
+        listing = ", ".join(f"{i} ({st})" for i, st in up[:50])
+        listing += f", ... ({len(up) - 50} more)" if len(up) > 50 else ""
+        note = f"{len(up)} vehicle(s) not confirmed landed and disarmed: {listing}"
+        print(f"error: {note}", file=sys.stderr)
+        self.message = f"{self.message}; {note}" if self.message else note
+        return code if code else EXIT_NOT_DOWN
+
+    def _write_outputs(self) -> None:
+        """Final summary.json, PNG, file close; a write failure is reported, not raised."""
+        if self.folder is None:
+            return
+        try:
+            if self.loop is not None:
+                self.folder.plot(self.mission.metrics.arrival_radius_m,
+                                 f"{self.mission.name}: live ({self.mode})")
+            self.folder.write_summary(build_summary(self))
+        except OSError as exc:
+            if not self.exit_code:
+                self.exit_code = EXIT_FAILED
+            print(f"error: cannot write the run folder {self.out_dir}: {exc}", file=sys.stderr)
+        finally:
+            self.folder.close()
 
     def close(self) -> None:
+        """Close links, the emulator and the tlog (idempotent)."""
         if self.twins is not None and self.twins.io is not None:
             self.twins.io.close()
         if self.fleet is not None:
             self.fleet.stop()
-        self.tlog.close()
+        if self.tlog is not None:
+            self.tlog.close()
+
+
+def _describe(exc: BaseException) -> str:
+    if isinstance(exc, OSError) and exc.strerror:
+        where = f" ({exc.filename})" if exc.filename else ""
+        return f"{exc.strerror}{where}"
+    return f"{type(exc).__name__}: {exc}"

@@ -1,4 +1,5 @@
-"""summary.json of a live run: mission, seeds, versions, result, totals, per-vehicle story."""
+"""summary.json of a live run: mission, seeds, versions, result, totals, per-vehicle story
+(end state included), and the one closing line printed on stdout."""
 
 from __future__ import annotations
 
@@ -34,7 +35,8 @@ def vehicle_story(ctx: _Context) -> list[dict]:
         traffic = ch.traffic if ch is not None else Traffic()
         out.append({
             "index": s.index, "sysid": s.sysid, "url": ctx.urls[s.index] if ctx.urls else None,
-            "phase": s.phase.value, "lost": s.lost, "failure": s.failure or None,
+            "phase": s.phase.value, "end_state": ctx.end_states.get(s.index, s.end_state()),
+            "lost": s.lost, "failure": s.failure or None,
             "events": [{"t_s": t - ctx.t0, "round": _round_at(starts, t), "event": e}
                        for t, e in s.events],
             "commands": dict(sorted(results.items())), "commands_not_accepted": rejected,
@@ -58,7 +60,7 @@ def traffic_totals(ctx: _Context) -> dict:
         for t in shared:
             for k, v in t.drops.items():
                 total.drop(k, v)
-    rows = ctx.folder.rows
+    rows = ctx.folder.rows if ctx.folder is not None else []
     decision_rx = sum(r["decision_rx"] for r in rows if r["round"] > 0)
     decision_tx = sum(r["decision_tx"] for r in rows if r["round"] > 0)
     decision = sum(r["decision_msgs"] for r in rows if r["round"] > 0)
@@ -74,7 +76,8 @@ def traffic_totals(ctx: _Context) -> dict:
         "model_tx": ctx.result.model_tx if ctx.loop is None else ctx.loop.result.model_tx,
         "dropped": sum(total.drops.values()),
         "gcs_forwarded_frames": twins.io.gcs_frames if twins and twins.io else 0,
-        "tlog_frames": ctx.tlog.frames,
+        "gcs_to_vehicle_frames": twins.io.gcs_to_vehicles if twins and twins.io else 0,
+        "tlog_frames": ctx.tlog.frames if ctx.tlog is not None else 0,
     }
 
 
@@ -91,12 +94,42 @@ def _background(total: Traffic, decision_rx: int, decision_tx: int) -> dict[str,
             "setpoint_restreams_and_startup": setpoints, "telemetry_streams": telemetry}
 
 
+def _result(ctx: _Context):
+    return ctx.loop.result if ctx.loop is not None else ctx.result
+
+
+def stop_reason(ctx: _Context) -> str:
+    """Why the mission ended: the round loop's reason, or what cut it short."""
+    return ctx.stop_reason or _result(ctx).stop_reason or "not started"
+
+
+def lost_counts(ctx: _Context) -> tuple[int, int]:
+    """(vehicles lost at any time, vehicles lost at the end)."""
+    if ctx.twins is None:
+        return 0, 0
+    ss = ctx.twins.sessions
+    ever = sum(1 for s in ss if any(e == "lost" for _, e in s.events))
+    return ever, sum(1 for s in ss if s.lost)
+
+
+def end_state_counts(ctx: _Context) -> dict[str, int]:
+    """How many vehicles ended in each end state."""
+    if ctx.twins is None:
+        return {}
+    return dict(Counter(ctx.end_states.get(s.index, s.end_state()) for s in ctx.twins.sessions))
+
+
 def build_summary(ctx: _Context) -> dict:
     """The whole summary.json; `complete` is True only after a clean end (exit code 0)."""
     m = ctx.mission
-    res = ctx.loop.result if ctx.loop is not None else ctx.result
+    res = _result(ctx)
+    story = vehicle_story(ctx)
     lost = [{"vehicle": v["index"], "round": e["round"], "t_s": e["t_s"]}
-            for v in vehicle_story(ctx) for e in v["events"] if e["event"] == "lost"]
+            for v in story for e in v["events"] if e["event"] == "lost"]
+    ever, at_end = lost_counts(ctx)
+    files = [f for f in ("summary.json", "rounds.csv", "trajectories.csv", "mission.tlog",
+                         "convergence.png")
+             if ctx.folder is not None and (f == "summary.json" or (ctx.folder.dir / f).exists())]
     return {
         "kind": "live", "complete": ctx.exit_code == 0, "exit_code": ctx.exit_code,
         "message": ctx.message, "mission": m,
@@ -104,12 +137,28 @@ def build_summary(ctx: _Context) -> dict:
                   "emulator_seed": m.seed if ctx.mode == "emulate" else None},
         "versions": versions(), "vehicles_mode": ctx.mode,
         "sensor_source": m.sensor.source,
-        "result": {"rounds": res.rounds, "stop_reason": res.stop_reason, "final": res.final,
+        "result": {"rounds": res.rounds, "stop_reason": stop_reason(ctx), "final": res.final,
                    "rounds_to_fraction": res.reached_round, "fraction": m.metrics.fraction,
                    "arrival_radius_m": m.metrics.arrival_radius_m},
-        "lost": lost,
+        "end_states": end_state_counts(ctx),
+        "not_down": [v["index"] for v in story if v["end_state"] in ("airborne", "unreachable")],
+        "lost": lost, "lost_ever": ever, "lost_at_end": at_end,
         "traffic": traffic_totals(ctx),
-        "vehicles": vehicle_story(ctx),
-        "files": ["summary.json", "rounds.csv", "trajectories.csv", "mission.tlog",
-                  "convergence.png"],
+        "vehicles": story,
+        "files": files,
     }
+
+
+def closing_line(ctx: _Context, out_dir) -> str:
+    """One line on stdout, like `mavswarm simulate` prints: result, live, lost, end states."""
+    res = _result(ctx)
+    final = res.final or {}
+    n = ctx.mission.agents.count
+    ever, at_end = lost_counts(ctx)
+    states = end_state_counts(ctx)
+    down = ", ".join(f"{k} {v}" for k, v in sorted(states.items()))
+    return (f"wrote {out_dir}: {res.rounds} rounds ({stop_reason(ctx)}), "
+            f"{final.get('within', 0.0):.0%} within {ctx.mission.metrics.arrival_radius_m:g} m "
+            f"({final.get('live', 0)}/{n} live), mean {final.get('mean_m', float('nan')):.2f} m, "
+            f"{res.model_tx} model tx, {ever} vehicle(s) lost ({at_end} at the end), "
+            f"end states: {down or 'none'}, exit {ctx.exit_code}")

@@ -1,19 +1,25 @@
-"""Byte transports for vehicle links (asyncio): UDP in/out, TCP, serial; URL parsing.
+"""Byte transports for vehicle links (asyncio): UDP in/out, TCP client/server, serial; URLs.
 
-URLs, pymavlink style:
-- `udpin:HOST:PORT` (alias `udp:`): bind HOST:PORT and talk to the first address whose
-  datagram carries a valid frame (PX4's API link sends to 14540+i first), or only to `peer` given
-  as `udpin:HOST:PORT?peer=PHOST:PPORT`. Datagrams from any other address are counted and dropped
-  (a stray program on the same port must not take the link over, see shared/notes/px4.md).
+URLs, pymavlink or MAVSDK style (`udpin:H:P` and `udpin://H:P` are the same):
+- `udpin:HOST:PORT` (alias `udp:`): bind HOST:PORT. A dedicated link talks to the first
+  address whose datagram carries a valid frame (PX4's API link sends to 14540+i first); a
+  shared one (the URL listed for several vehicles) answers each vehicle at the address its own
+  frames come from. `?peer=PHOST:PPORT` accepts only that sender; datagrams from any other
+  address are counted and dropped (a stray program must not take a link over).
 - `udpout:HOST:PORT`: send to HOST:PORT from an OS-chosen local port; accept only from there.
-- `tcp:HOST:PORT`: a TCP client stream.
-- serial: `/dev/ttyUSB0,57600` or `serial:/dev/ttyUSB0:57600` (raw termios, no pyserial).
+- `tcp:HOST:PORT` / `tcpout:`: a TCP client; `tcpin:HOST:PORT`: listen, serve the first client.
+- serial: `/dev/ttyUSB0,57600`, `serial:/dev/ttyUSB0:57600` or `serial:///dev/ttyUSB0:57600`
+  (raw termios, no pyserial).
+Hosts are IPv4 addresses or `localhost` (no name lookups at run time); anything else is
+rejected when the mission loads, naming the URL.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
+import ipaddress
 import os
 import socket
 import termios
@@ -21,20 +27,26 @@ import tty
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from mavswarm.twin.link import Traffic
-
 # 0 keeps the OS default (about 200 kB). Deliberately small: when a fast fleet outruns the
 # server, the kernel drops the oldest telemetry instead of queueing seconds of stale positions
 # (a big buffer turns overload into latency, and latency into ever longer rounds).
 RCVBUF_BYTES = 0
-OnData = Callable[[bytes], int]  # returns how many valid frames the bytes carried
+Address = tuple[str, int]
+OnData = Callable[[bytes, "Address | None"], int]  # returns how many valid frames it carried
+OnDrop = Callable[[str], None]
+_SCHEMES = {"udpin": "udpin", "udp": "udpin", "udpout": "udpout", "tcp": "tcp",
+            "tcpout": "tcp", "tcpin": "tcpin", "serial": "serial"}
+
+
+class LinkOpenError(RuntimeError):
+    """A link that cannot be opened (port in use, no such device): names the URL."""
 
 
 @dataclass(frozen=True)
 class Endpoint:
     """A parsed link URL."""
 
-    kind: str  # udpin | udpout | tcp | serial
+    kind: str  # udpin | udpout | tcp | tcpin | serial
     host: str = ""
     port: int = 0
     peer: tuple[str, int] | None = None
@@ -47,44 +59,73 @@ class Endpoint:
         return self.kind in ("udpin", "udpout")
 
 
-def _host_port(text: str, url: str) -> tuple[str, int]:
+def _host_port(text: str, url: str, need_host: bool) -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
     if not sep or not port.isdigit() or not 0 <= int(port) <= 65535:
         raise ValueError(f"bad link URL {url!r}: expected HOST:PORT")
-    return host or "0.0.0.0", int(port)
+    if host == "localhost":
+        host = "127.0.0.1"
+    if not host:
+        if need_host:
+            raise ValueError(f"bad link URL {url!r}: needs a host to send to")
+        host = "0.0.0.0"
+    try:
+        ipaddress.IPv4Address(host)
+    except ValueError:
+        raise ValueError(f"bad link URL {url!r}: host {host!r} is not an IPv4 address or "
+                         "localhost") from None
+    if need_host and int(port) == 0:
+        raise ValueError(f"bad link URL {url!r}: port 0 cannot be sent to")
+    return host, int(port)
 
 
 def parse_url(url: str) -> Endpoint:
-    """Parse a pymavlink-style link URL; raises ValueError naming the URL."""
+    """Parse a pymavlink- or MAVSDK-style link URL; raises ValueError naming the URL."""
     u = url.strip()
-    scheme, sep, rest = u.partition(":")
-    if sep and scheme in ("udpin", "udp", "udpout", "tcp"):
-        rest, _, query = rest.partition("?")
-        host, port = _host_port(rest, url)
-        if scheme == "udpout":
-            return Endpoint("udpout", host, port)
-        if scheme == "tcp":
-            return Endpoint("tcp", host, port)
-        peer = None
-        if query:
-            key, _, value = query.partition("=")
-            if key != "peer":
-                raise ValueError(f"bad link URL {url!r}: unknown option {key!r}")
-            peer = _host_port(value, url)
-        return Endpoint("udpin", host, port, peer=peer)
-    if scheme == "serial" and sep:
-        dev, _, baud = rest.rpartition(":")
-        return _serial(dev or rest, baud if dev else "", url)
     if u.startswith("/") or u.upper().startswith("COM"):
         dev, _, baud = u.partition(",")
         return _serial(dev, baud, url)
-    raise ValueError(f"bad link URL {url!r}: use udpin:, udpout:, tcp: or a serial device")
+    scheme, sep, rest = u.partition(":")
+    kind = _SCHEMES.get(scheme.lower()) if sep else None
+    if kind is None:
+        raise ValueError(f"bad link URL {url!r}: use udpin:, udpout:, tcp:, tcpin:, serial: "
+                         "(or their MAVSDK forms udpin://, udpout://, tcpout://, serial://) or "
+                         "a serial device")
+    if rest.startswith("//"):  # MAVSDK form
+        rest = rest[2:]
+    if kind == "serial":
+        dev, _, baud = rest.rpartition(":")
+        return _serial(dev or rest, baud if dev else "", url)
+    rest, _, query = rest.partition("?")
+    host, port = _host_port(rest, url, need_host=kind in ("udpout", "tcp"))
+    peer = None
+    if query:
+        key, _, value = query.partition("=")
+        if key != "peer" or kind != "udpin":
+            raise ValueError(f"bad link URL {url!r}: unknown option {key!r}")
+        peer = _host_port(value, url, need_host=True)
+    return Endpoint(kind, host, port, peer=peer)
 
 
 def _serial(dev: str, baud: str, url: str) -> Endpoint:
+    if not (dev.startswith("/") or dev.upper().startswith("COM")) or len(dev) < 2:
+        raise ValueError(f"bad link URL {url!r}: a serial device is a path such as /dev/ttyUSB0")
     if baud and not baud.isdigit():
         raise ValueError(f"bad link URL {url!r}: baud rate must be a number")
     return Endpoint("serial", device=dev, baud=int(baud) if baud else 57600)
+
+
+def open_error(url: str, ep: Endpoint, exc: OSError) -> LinkOpenError:
+    """A LinkOpenError naming the URL and, for a busy port, the port."""
+    if exc.errno == errno.EADDRINUSE:
+        why = f"port {ep.port} is already in use"
+    elif exc.errno == errno.EADDRNOTAVAIL:
+        why = f"address {ep.host} is not on this machine"
+    elif exc.errno == errno.ECONNREFUSED:
+        why = f"connection to {ep.host}:{ep.port} refused"
+    else:
+        why = exc.strerror or str(exc)
+    return LinkOpenError(f"cannot open the vehicle link {url}: {why}")
 
 
 class _Udp(asyncio.DatagramProtocol):
@@ -95,16 +136,22 @@ class _Udp(asyncio.DatagramProtocol):
         self.owner._datagram(data, addr[:2])
 
     def error_received(self, exc: Exception) -> None:
-        self.owner.drops.drop("socket_error")
+        self.owner.on_drop("socket_error")
 
 
 class Transport:
-    """One open link: feeds received bytes to `on_data`, `send(bytes)` writes them out."""
+    """One open link: feeds received bytes (and, for UDP, the sender) to `on_data`;
+    `send(bytes[, addr])` writes them out. `multi`: a UDP port serving many senders (no peer
+    lock; the caller answers each at its own address). `sock`: an already bound UDP socket."""
 
-    def __init__(self, endpoint: Endpoint, on_data: OnData, drops: Traffic | None = None) -> None:
+    def __init__(self, endpoint: Endpoint, on_data: OnData, on_drop: OnDrop | None = None,
+                 multi: bool = False, sock: socket.socket | None = None) -> None:
         self.endpoint = endpoint
         self.on_data = on_data
-        self.drops = drops if drops is not None else Traffic()
+        self.on_drop = on_drop or (lambda _kind: None)
+        self.multi = multi
+        self._sock = sock
+        self._server: asyncio.AbstractServer | None = None
         self.peer: tuple[str, int] | None = None
         self.local_addr: tuple[str, int] | None = None
         self._udp: asyncio.DatagramTransport | None = None
@@ -118,8 +165,9 @@ class Transport:
         loop = asyncio.get_running_loop()
         if ep.kind == "udpin":
             self.peer = ep.peer
-            self._udp, _ = await loop.create_datagram_endpoint(
-                lambda: _Udp(self), local_addr=(ep.host, ep.port))
+            kw = {"sock": self._sock} if self._sock is not None else {
+                "local_addr": (ep.host, ep.port)}
+            self._udp, _ = await loop.create_datagram_endpoint(lambda: _Udp(self), **kw)
         elif ep.kind == "udpout":
             self.peer = (_resolve(ep.host), ep.port)
             self._udp, _ = await loop.create_datagram_endpoint(
@@ -128,6 +176,8 @@ class Transport:
         elif ep.kind == "tcp":
             reader, self._writer = await asyncio.open_connection(ep.host, ep.port)
             self._reader_task = asyncio.create_task(self._read_stream(reader))
+        elif ep.kind == "tcpin":
+            self._server = await asyncio.start_server(self._accept, ep.host, ep.port)
         else:
             self._open_serial(loop)
         if self._udp is not None:
@@ -154,30 +204,41 @@ class Transport:
         except (BlockingIOError, InterruptedError):
             return
         except OSError:
-            self.drops.drop("serial_error")
+            self.on_drop("serial_error")
             return
         if data:
-            self.on_data(data)
+            self.on_data(data, None)
+
+    async def _accept(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        if self._writer is not None and not self._writer.is_closing():
+            self.on_drop("tcp_extra_client")  # one vehicle link, one client
+            writer.close()
+            return
+        self._writer = writer
+        await self._read_stream(reader)
 
     async def _read_stream(self, reader: asyncio.StreamReader) -> None:
-        while data := await reader.read(65536):
-            self.on_data(data)
+        with contextlib.suppress(ConnectionError):
+            while data := await reader.read(65536):
+                self.on_data(data, None)
 
     def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         if self.peer is not None and addr != self.peer:
-            self.drops.drop("foreign_address")
+            self.on_drop("foreign_address")
             return
-        accepted = self.on_data(data)
-        if self.peer is None and accepted:
+        accepted = self.on_data(data, addr)
+        if self.peer is None and accepted and not self.multi:
             self.peer = addr
 
-    def send(self, data: bytes) -> bool:
-        """Write `data`; False (counted as a drop) when there is nobody to send to yet."""
+    def send(self, data: bytes, addr: Address | None = None) -> bool:
+        """Write `data` (to `addr` on a multi-sender UDP port); False (counted as a drop) when
+        there is nobody to send to yet."""
         if self._udp is not None:
-            if self.peer is None or self._udp.is_closing():
-                self.drops.drop("tx_no_peer")
+            dest = addr if addr is not None else self.peer
+            if dest is None or self._udp.is_closing():
+                self.on_drop("tx_no_peer")
                 return False
-            self._udp.sendto(data, self.peer)
+            self._udp.sendto(data, dest)
             return True
         if self._writer is not None and not self._writer.is_closing():
             self._writer.write(data)
@@ -187,7 +248,7 @@ class Transport:
                 os.write(self._fd, data)
                 return True
             except OSError:
-                self.drops.drop("serial_error")
+                self.on_drop("serial_error")
         return False
 
     def close(self) -> None:
@@ -196,6 +257,8 @@ class Transport:
             self._udp.close()
         if self._writer is not None:
             self._writer.close()
+        if self._server is not None:
+            self._server.close()
         if self._reader_task is not None:
             self._reader_task.cancel()
         if self._fd is not None:

@@ -9,7 +9,6 @@ loop wait until each live vehicle has a fresh report, or the timeout passes.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import time
 from collections.abc import Callable
 
@@ -51,8 +50,13 @@ class Clock:
 class Twins:
     """Sessions and their links; the owner of the ticker loop."""
 
-    def __init__(self, sessions: list[VehicleSession], clock: Clock, tick_s: float) -> None:
+    def __init__(self, sessions: list[VehicleSession], clock: Clock, tick_s: float,
+                 startup_wave: int = 0) -> None:
         self.sessions = sessions
+        self.startup_wave = startup_wave  # at most this many vehicles arming/taking off at once
+        if startup_wave > 0:
+            for s in sessions:
+                s.may_arm = False
         self.clock = clock
         self.tick_s = tick_s  # vehicle-time period of the ticker
         self.io: FleetIO | None = None
@@ -62,6 +66,8 @@ class Twins:
             mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
             mavlink2.MAV_STATE_ACTIVE, 3)
         self._last_gcs_hb = -1e9
+        self.tick_errors = 0
+        self.tick_error = ""
 
     def on_message(self, index: int, msg: mavlink2.MAVLink_message) -> None:
         """Route one decoded message to its session; wake the round loop on a fresh report."""
@@ -74,10 +80,24 @@ class Twins:
             if not self.pending:
                 self.changed.set()
 
+    def pace_startup(self) -> None:
+        """Hand out arming tokens in waves: while fewer than `startup_wave` vehicles are between
+        ARM and OFFBOARD, the next waiting vehicles (in index order) may arm."""
+        if self.startup_wave <= 0:
+            return
+        busy = sum(1 for s in self.sessions if s.may_arm and s.phase in _STARTING and not s.lost)
+        for s in self.sessions:
+            if busy >= self.startup_wave:
+                return
+            if not s.may_arm and s.phase is Phase.PREFLIGHT:
+                s.may_arm = True
+                busy += 1
+
     def send_due(self) -> None:
         """One ticker step: poll every session and send what is due."""
         now = self.clock.now()
         channels = self.io.channels
+        self.pace_startup()
         for s in self.sessions:
             for m in s.poll(now):
                 channels[s.index].send(m)
@@ -93,21 +113,39 @@ class Twins:
                 if not self.pending:
                     self.changed.set()
 
+    def on_gcs_message(self, msg: mavlink2.MAVLink_message) -> None:
+        """A GCS frame on its way to the vehicles: sessions note what it overrides."""
+        target = getattr(msg, "target_system", 0)
+        now = self.clock.now()
+        for s in self.sessions:
+            if target == 0 or s.sysid == target:
+                s.note_gcs(msg, now)
+
     async def tick_forever(self) -> None:
-        """Run `send_due` every `tick_s` of vehicle time (at least every 50 ms wall)."""
+        """Run `send_due` every `tick_s` of vehicle time (at least every 50 ms wall); an error
+        in one tick is counted and the ticker goes on (it carries the landing commands)."""
         while True:
-            self.send_due()
+            try:
+                self.send_due()
+            except Exception as exc:  # never let the ticker die: it lands the swarm
+                self.tick_errors += 1
+                self.tick_error = f"{type(exc).__name__}: {exc}"
             await asyncio.sleep(min(0.05, max(5e-4, self.tick_s / self.clock.rate())))
 
-    async def wait_reports(self, members: list[int], timeout_wall_s: float) -> None:
-        """Wait until every member has a fresh report or is no longer live, or the timeout."""
+    async def wait_reports(self, members: list[int], timeout_wall_s: float) -> bool:
+        """Wait until every member has a fresh report or is no longer live, or the timeout;
+        False when the timeout ended the wait."""
         self.pending = {i for i in members if self.sessions[i].report is None}
         self.changed.clear()
         if not self.pending:
-            return
-        with contextlib.suppress(TimeoutError):
+            return True
+        try:
             await asyncio.wait_for(self.changed.wait(), timeout_wall_s)
-        self.pending = set()
+            return True
+        except TimeoutError:
+            return False
+        finally:
+            self.pending = set()
 
     async def wait_phases(self, done: Callable[[VehicleSession], bool], timeout_wall_s: float,
                           poll_wall_s: float = 0.02) -> bool:
@@ -124,12 +162,17 @@ class Twins:
         return [s.index for s in self.sessions if s.ready]
 
 
+_STARTING = (Phase.PREFLIGHT, Phase.ARMING, Phase.CLIMBING, Phase.STREAMING)
+
+
 def settled(s: VehicleSession) -> bool:
-    """Start-up is over for this vehicle (ready, failed, or lost before ready)."""
-    return s.phase in (Phase.READY, Phase.FAILED, Phase.DONE) or (s.lost and s.phase
-                                                                    is not Phase.READY)
+    """Start-up is over for this vehicle (ready, failed, landing after a failure, or lost
+    before ready)."""
+    return s.phase in (Phase.READY, Phase.FAILED, Phase.DONE, Phase.LANDING, Phase.GCS) or (
+        s.lost and s.phase is not Phase.READY)
 
 
-def landed(s: VehicleSession) -> bool:
-    """Landing is over for this vehicle (or it cannot be reached)."""
-    return s.phase in (Phase.DONE, Phase.FAILED, Phase.CONNECTING) or s.lost
+def down(s: VehicleSession) -> bool:
+    """Landing is over for this vehicle: confirmed landed and disarmed, or never flown.
+    A lost vehicle is not down: it is retried until it comes back or the landing times out."""
+    return s.phase is Phase.DONE or s.confirmed_down

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavswarm.twin.commands import CommandQueue
+from mavswarm.twin.commands import CommandQueue, command_name
 from mavswarm.twin.frames import horizontal_distance_m
 from mavswarm.twin.vehicle_state import (
     ARMED_FLAG,
@@ -37,7 +37,10 @@ from mavswarm.twin.vehicle_state import (
     POSITION_ONLY_MASK,
     PREARM_HEALTH,
     PX4_HOLD,
+    PX4_LAND,
     PX4_OFFBOARD,
+    SERVER_COMPID,
+    SERVER_SYSID,
     Phase,
     Report,
     SessionConfig,
@@ -45,6 +48,11 @@ from mavswarm.twin.vehicle_state import (
 )
 
 __all__ = ["Phase", "Report", "SessionConfig", "Telemetry", "VehicleSession"]
+# what a GCS sends that flies the vehicle: mode, arm/disarm, take-off, land, RTL, reposition,
+# mission start, loiter, termination; and the direct setpoint / mode / stick messages
+GCS_TAKEOVER_COMMANDS = frozenset({176, 400, 22, 21, 20, 192, 300, 17, 185})
+GCS_TAKEOVER_MESSAGES = frozenset({"SET_MODE", "SET_POSITION_TARGET_LOCAL_NED",
+                                   "SET_POSITION_TARGET_GLOBAL_INT", "MANUAL_CONTROL"})
 
 @dataclass
 class VehicleSession:
@@ -66,6 +74,9 @@ class VehicleSession:
     arrived_boot_ms: int | None = None
     restreams: int = 0
     setpoints_ignored: int = 0
+    flown: bool = False  # ARM or NAV_TAKEOFF was commanded (or the vehicle was seen armed)
+    may_arm: bool = True  # the start-up pacer's token (`Twins` hands them out in waves)
+    stale_rounds: int = 0  # consecutive live rounds without a fresh report
 
     def __post_init__(self) -> None:
         self.commands = CommandQueue(self.sysid, self.compid, self.cfg.retry_s, self.cfg.attempts)
@@ -77,6 +88,11 @@ class VehicleSession:
         self._mode_bad_since: float | None = None
         self._retry_at: float | None = None
         self._disarm_s = -math.inf
+        self._hb_disarmed_s = -math.inf  # last HEARTBEAT that said disarmed
+        self._ground_s = -math.inf  # last EXTENDED_SYS_STATE that said on the ground
+        self._land_s = math.inf  # when landing started
+        self._land_push_s = -math.inf
+        self._preflight_ok = False
 
     def learn_sysid(self, sysid: int) -> None:
         """Adopt the system id a dedicated link learned from the first autopilot heartbeat."""
@@ -95,6 +111,10 @@ class VehicleSession:
             return
         self.last_heartbeat_s = now
         self.tel.armed = bool(msg.base_mode & ARMED_FLAG)
+        if self.tel.armed:
+            self.flown = True
+        else:
+            self._hb_disarmed_s = now
         cm = msg.custom_mode
         self.tel.mode = ((cm >> 16) & 0xFF, (cm >> 24) & 0xFF)
         if self.lost:
@@ -136,6 +156,9 @@ class VehicleSession:
             self._make_report(float(msg.value), msg.time_boot_ms, len(msg.get_msgbuf()))
 
     def _on_ack(self, msg, now: float) -> None:
+        if msg.target_system not in (0, SERVER_SYSID) or msg.target_component not in (
+                0, SERVER_COMPID):
+            return  # the answer to another client's command (a GCS through the bridge)
         self.commands.on_ack(msg, now)
 
     def _on_home(self, msg, now: float) -> None:
@@ -143,10 +166,33 @@ class VehicleSession:
 
     def _on_ext_state(self, msg, now: float) -> None:
         self.tel.landed_state = msg.landed_state
+        if msg.landed_state == ON_GROUND:
+            self._ground_s = now
 
     def _on_sys_status(self, msg, now: float) -> None:
         self.tel.health = msg.onboard_control_sensors_health
         self.tel.present = msg.onboard_control_sensors_present
+
+    def note_gcs(self, msg: mavlink2.MAVLink_message, now: float) -> None:
+        """A GCS's frame to this vehicle: one that flies it (a mode, arming, landing, a
+        setpoint) takes the vehicle out of the swarm (phase GCS, reported, not fought over);
+        the server still lands it at the end of the mission."""
+        mtype = msg.get_type()
+        if mtype in ("COMMAND_LONG", "COMMAND_INT"):
+            if msg.command not in GCS_TAKEOVER_COMMANDS:
+                return
+            what = command_name(msg.command)
+        elif mtype in GCS_TAKEOVER_MESSAGES:
+            what = mtype
+        else:
+            return
+        if self.phase in (Phase.LANDING, Phase.DONE, Phase.FAILED, Phase.GCS):
+            self.events.append((now, f"gcs: {what}"))
+            return
+        self.events.append((now, f"gcs: {what}: out of the swarm"))
+        self.commands.clear()
+        self._waiting = False
+        self._enter(Phase.GCS, now)
 
     # ---- round interface ----------------------------------------------------------------
     @property
@@ -216,21 +262,49 @@ class VehicleSession:
         return out
 
     def start_landing(self, now: float) -> None:
-        """Hold, then land, then disarm (whatever the vehicle was doing)."""
-        if self.phase in (Phase.LANDING, Phase.DONE):
+        """Land (HOLD, NAV_LAND, then DISARM on the ground) if this vehicle ever flew; retried
+        by `poll` until it is confirmed landed and disarmed (see `confirmed_down`)."""
+        if self.phase is Phase.LANDING or (self.phase is Phase.DONE and self._land_s < math.inf):
             return
         self.commands.clear()
         self._waiting = False
-        airborne = self.phase in _STREAM_PHASES or self.phase is Phase.CLIMBING
-        if airborne or (self.tel.armed and self.tel.landed_state != ON_GROUND):
-            self.commands.push(CMD_SET_MODE, (MODE_FLAGS, *PX4_HOLD), label="hold")
-            self.commands.push(CMD_LAND, (), label="land")
-            self._enter(Phase.LANDING, now)
-        elif self.tel.armed:
-            self.commands.push(CMD_ARM, (0,), label="disarm")
-            self._enter(Phase.LANDING, now)
-        else:
+        self._land_s = now
+        if not self.must_land:
             self._enter(Phase.DONE, now)
+            return
+        self._enter(Phase.LANDING, now)
+        self.events.append((now, "landing"))
+        if not self.lost and self.tel.mode != PX4_LAND:
+            self.commands.push(CMD_SET_MODE, (MODE_FLAGS, *PX4_HOLD), label="hold")
+        self._push_land(now)
+
+    @property
+    def must_land(self) -> bool:
+        """This vehicle was commanded to arm or take off, or was seen armed or in the air."""
+        return self.flown or self.tel.armed or self.tel.landed_state not in (0, ON_GROUND)
+
+    @property
+    def confirmed_down(self) -> bool:
+        """Landed and disarmed, both reported (EXTENDED_SYS_STATE, HEARTBEAT) since landing
+        started; or never flown by this server."""
+        if not self.must_land:
+            return True
+        return (self._ground_s >= self._land_s and self._hb_disarmed_s >= self._land_s
+                and not self.tel.armed and self.tel.landed_state == ON_GROUND)
+
+    def end_state(self) -> str:
+        """landed | not_flown | never_connected | unreachable | airborne (not confirmed down)."""
+        if not self.ever_heard:
+            return "never_connected"
+        if not self.must_land:
+            return "not_flown"
+        if self.confirmed_down:
+            return "landed"
+        return "unreachable" if self.lost else "airborne"
+
+    def _push_land(self, now: float) -> None:
+        self._land_push_s = now
+        self.commands.push(CMD_LAND, (), label="land")
 
     # ---- sequence -----------------------------------------------------------------------
     def _enter(self, phase: Phase, now: float) -> None:
@@ -239,10 +313,18 @@ class VehicleSession:
         self._step_tries = 0
 
     def _fail(self, reason: str, now: float) -> None:
+        """Out of the mission for `reason`; a vehicle that flew is landed at once."""
         self.failure = reason
         self.events.append((now, f"failed: {reason}"))
         self.commands.clear()
         self._enter(Phase.FAILED, now)
+        if self.must_land:
+            self.start_landing(now)
+
+    def give_up(self, reason: str, now: float) -> None:
+        """The server stops waiting for this vehicle (start-up timed out, never answered)."""
+        if self.phase not in (Phase.FAILED, Phase.LANDING, Phase.DONE):
+            self._fail(reason, now)
 
     def _configure(self) -> None:
         for msg_id, rate_hz in self.cfg.streams:
@@ -250,7 +332,7 @@ class VehicleSession:
             self.commands.push(CMD_INTERVAL, (msg_id, interval_us), label=f"interval {msg_id}")
         self.commands.push(CMD_REQUEST, (mavlink2.MAVLINK_MSG_ID_HOME_POSITION,), label="home")
 
-    def _preflight_ok(self) -> bool:
+    def _preflight_ready(self) -> bool:
         t = self.tel
         if t.pos_boot_ms < 0 or math.isnan(t.home_alt_m):
             return False
@@ -262,13 +344,20 @@ class VehicleSession:
     def _step_preflight(self, now: float) -> None:
         if self.commands.busy:
             return
-        if self._preflight_ok():
+        if not self._preflight_ok:
+            if self._preflight_ready():
+                self._preflight_ok = True
+            elif now - self._phase_s > self.cfg.preflight_timeout_s:
+                self._fail("preflight: no position/home/health", now)
+                return
+        # arm only with a start-up token (the pacer's wave) and right after a heartbeat, so
+        # that the take-off can follow before PX4's COM_DISARM_PRFLT (10 s) disarms it
+        if (self._preflight_ok and self.may_arm
+                and now - self.last_heartbeat_s <= self.cfg.arm_heartbeat_s):
             self._enter(Phase.ARMING, now)
             if self.tel.mode == PX4_OFFBOARD:  # PX4 stays in OFFBOARD after an auto-disarm
                 self.commands.push(CMD_SET_MODE, (MODE_FLAGS, *PX4_HOLD), label="hold")
             self._push_arm()
-        elif now - self._phase_s > self.cfg.preflight_timeout_s:
-            self._fail("preflight: no position/home/health", now)
 
     def _step_arming(self, now: float) -> None:
         if self._retry_at is not None and now >= self._retry_at and not self.commands.busy:
@@ -276,10 +365,12 @@ class VehicleSession:
             self._push_arm()
 
     def _push_arm(self) -> None:
+        self.flown = True
         self.commands.push(CMD_ARM, (1,), self._arm_done, label="arm")
 
     def _arm_done(self, result: str, now: float) -> None:
-        if result == "ACCEPTED":  # PX4 resets home at arming: ask for the new one
+        # a lost ACK of an arm PX4 executed: the heartbeat says armed, take off at once
+        if result == "ACCEPTED" or (result == "TIMEOUT" and self.tel.armed):
             self.commands.push(CMD_REQUEST, (mavlink2.MAVLINK_MSG_ID_HOME_POSITION,), label="home")
             alt = self.tel.home_alt_m + self.cfg.layer_alt_m
             nan = math.nan
@@ -289,7 +380,9 @@ class VehicleSession:
             self._retry_step("arm", result, now)
 
     def _takeoff_done(self, result: str, now: float) -> None:
-        if result == "ACCEPTED":
+        climbing = self.tel.landed_state in (mavlink2.MAV_LANDED_STATE_IN_AIR,
+                                             mavlink2.MAV_LANDED_STATE_TAKEOFF)
+        if result == "ACCEPTED" or (result == "TIMEOUT" and climbing):  # a late or lost ACK
             self._enter(Phase.CLIMBING, now)
         else:
             self._retry_step("takeoff", result, now)
@@ -300,8 +393,8 @@ class VehicleSession:
         self._step_tries += 1
         if self._step_tries >= self.cfg.step_attempts:
             self._fail(f"{what}: {result}", now)
-        else:
-            self._retry_at = now + self.cfg.lead_s
+        else:  # back off: 1, 2, 3, ... lead times
+            self._retry_at = now + self.cfg.lead_s * self._step_tries
 
     def _step_climbing(self, now: float) -> None:
         if self.tel.rel_alt_m >= self.cfg.layer_alt_m - max(1.0, self.cfg.arrival_tolerance_m):
@@ -339,16 +432,25 @@ class VehicleSession:
                                label="offboard")
 
     def _step_landing(self, now: float) -> None:
-        t = self.tel
-        if not self.commands.busy and (not t.armed or t.landed_state == ON_GROUND):
-            if not t.armed:
-                self._enter(Phase.DONE, now)
-            elif now - self._disarm_s > 2 * self.cfg.lead_s:  # PX4 may auto-disarm first
-                self._disarm_s = now
-                self.commands.push(CMD_ARM, (0,), label="disarm")
-        elif now - self._phase_s > self.cfg.land_timeout_s:
-            self.events.append((now, "landing timed out"))
+        """Retry until confirmed down: NAV_LAND while not on the ground, DISARM once it is,
+        a request for EXTENDED_SYS_STATE when only the landed state is missing."""
+        if self.confirmed_down:
+            self.events.append((now, "landed"))
             self._enter(Phase.DONE, now)
+            return
+        if self.commands.busy or now - self._land_push_s < self.cfg.land_retry_s:
+            return
+        t = self.tel
+        on_ground = t.landed_state == ON_GROUND and self._ground_s >= self._land_s
+        self._land_push_s = now
+        if on_ground and t.armed:
+            self.commands.push(CMD_ARM, (0,), label="disarm")
+        elif not t.armed and self._hb_disarmed_s >= self._land_s:
+            self.commands.push(CMD_REQUEST, (mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,),
+                               label="landed state")
+        elif t.mode != PX4_LAND or self.commands.log[-1:] and self.commands.log[-1].label \
+                == "land" and self.commands.log[-1].result != "ACCEPTED":
+            self._push_land(now)
 
     def _recover(self, now: float) -> None:
         """After a rejoin: go on in offboard if still flying, else start over from preflight."""
@@ -358,6 +460,7 @@ class VehicleSession:
             self._mode_bad_since = None
             return
         self.commands.clear()
+        self._preflight_ok = False
         self._enter(Phase.PREFLIGHT, now)
 
 
@@ -370,6 +473,12 @@ _HANDLERS = {
     "EXTENDED_SYS_STATE": VehicleSession._on_ext_state,
     "SYS_STATUS": VehicleSession._on_sys_status,
 }
+# message ids the sessions read; the ingest path counts every other frame from its header
+TWIN_DECODES = frozenset(mavlink2.mavlink_map[name_id].id for name_id in (
+    mavlink2.MAVLINK_MSG_ID_HEARTBEAT, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, mavlink2.MAVLINK_MSG_ID_COMMAND_ACK,
+    mavlink2.MAVLINK_MSG_ID_HOME_POSITION, mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    mavlink2.MAVLINK_MSG_ID_SYS_STATUS))
 _STEPS = {
     Phase.PREFLIGHT: VehicleSession._step_preflight,
     Phase.ARMING: VehicleSession._step_arming,

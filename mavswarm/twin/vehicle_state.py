@@ -19,6 +19,8 @@ CMD_INTERVAL = mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
 CMD_REQUEST = mavlink2.MAV_CMD_REQUEST_MESSAGE
 PX4_OFFBOARD = (6, 0)
 PX4_HOLD = (4, 3)
+PX4_LAND = (4, 6)
+SERVER_SYSID, SERVER_COMPID = 255, 190  # the twin server's own MAVLink identity
 MODE_FLAGS = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 ARMED_FLAG = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
 POSITION_ONLY_MASK = 3576  # ignore velocity, acceleration, yaw and yaw rate
@@ -31,6 +33,7 @@ class Phase(StrEnum):
     """Where a vehicle is in the mission's life cycle."""
 
     CONNECTING = "connecting"
+    GCS = "gcs"  # a GCS on the forward port took the vehicle over: out of the rounds
     PREFLIGHT = "preflight"
     ARMING = "arming"
     CLIMBING = "climbing"
@@ -54,7 +57,8 @@ class SessionConfig:
     lead_s: float = 1.0
     preflight_timeout_s: float = 60.0
     climb_timeout_s: float = 120.0
-    land_timeout_s: float = 120.0
+    land_retry_s: float = 2.0  # re-send NAV_LAND / DISARM this often until confirmed down
+    arm_heartbeat_s: float = 1.5  # arm only right after a heartbeat (the link is alive)
     step_attempts: int = 5
     settle_speed_m_s: float = 0.5  # arrived = within tolerance and slower than this
     virtual_sensor: bool = False
