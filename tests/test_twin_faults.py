@@ -80,6 +80,8 @@ def test_signal_holds_and_lands_flushes_files_and_exits_with_its_code(tmp_path, 
     for v in s["vehicles"]:
         labels = " ".join(v["commands"])
         assert "hold: ACCEPTED" in labels and "land: ACCEPTED" in labels
+        assert v["end_state"] == "landed"  # confirmed landed and disarmed before exiting
+    assert s["result"]["stop_reason"] == f"interrupted ({sig.name})"
     assert len(read_tlog(out / "mission.tlog")) == s["traffic"]["tlog_frames"]
 
 
@@ -138,6 +140,9 @@ def test_connect_urls_like_px4_sitl_with_garbage_and_foreign_datagrams(tmp_path)
     assert s["result"]["rounds"] == 14 and s["vehicles_mode"] == "connect"
     assert s["vehicles"][0]["drops"].get("foreign_address", 0) == 202
     assert [v["sysid"] for v in s["vehicles"]] == [1, 2, 3]
+    dropped = sum(int(r.split(",")[21]) for r in (tmp_path / "rounds.csv").read_text()
+                  .splitlines()[1:])
+    assert dropped >= 202  # rounds.csv counts drops for the source address too
 
 
 @pytest.mark.timeout(120)
@@ -175,18 +180,23 @@ def test_vehicles_that_never_answer_are_listed_and_exit_2(tmp_path):
     data["flight"]["connect_timeout_s"] = 1.0
     assert run_mission(parse_mission(data), tmp_path, progress=False,
                        options=TwinOptions(land_wait_s=1.0)) == 2
-    msg = summary(tmp_path)["message"]
-    assert "2 vehicle(s) never answered" in msg and str(ports[0]) in msg and str(ports[1]) in msg
+    s = summary(tmp_path)
+    msg = s["message"]
+    assert "2 never answered within 1 s" in msg and str(ports[0]) in msg and str(ports[1]) in msg
+    assert s["result"]["stop_reason"] == "start-up failed"
+    assert [v["end_state"] for v in s["vehicles"]] == ["never_connected"] * 2
 
 
 @pytest.mark.timeout(60)
-def test_a_port_in_use_or_a_bad_url_exits_2_with_a_clear_message(tmp_path):
+def test_a_port_in_use_or_a_bad_url_exits_2_naming_it_and_writes_nothing(tmp_path, capsys):
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
         busy.bind(("127.0.0.1", 0))
         port = busy.getsockname()[1]
         data = mission_dict(1, vehicles={"connect": [f"udpin:127.0.0.1:{port}"]})
         assert run_mission(parse_mission(data), tmp_path / "busy", progress=False) == 2
-    assert "cannot open the vehicle links" in summary(tmp_path / "busy")["message"]
+    err = capsys.readouterr().err
+    assert f"udpin:127.0.0.1:{port}" in err and f"port {port} is already in use" in err
+    assert not (tmp_path / "busy").exists()  # nothing half-written
     data = mission_dict(1, vehicles={"connect": ["udpin:nowhere"]})
     with pytest.raises(MissionError, match="vehicles.connect.url: bad link URL"):
         parse_mission(data)  # a bad URL fails when the mission loads, before anything runs
