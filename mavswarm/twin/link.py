@@ -260,7 +260,8 @@ class Link:
         raw = m.get_msgbuf()
         if mtype == "UNKNOWN" or mtype.startswith("UNKNOWN_"):  # a newer dialect's message
             self.last_accepted += 1
-            self._count(RX, f"UNKNOWN_{m.get_msgId()}", len(raw), owner)
+            mid = raw[7] | raw[8] << 8 | raw[9] << 16 if raw[0] == 0xFD else raw[5]
+            self._count(RX, f"UNKNOWN_{mid}", len(raw), owner)
             if self.on_frame is not None:
                 self.on_frame(RX, bytes(raw))
             return
