@@ -146,3 +146,38 @@ def test_foreign_component_and_gcs_heartbeats_do_not_count_as_the_vehicle():
     gcs = mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)
     s.handle(_from(gcs), 0.0)
     assert not s.ever_heard
+
+
+def test_stream_plan_is_confirmed_and_resent_until_the_rates_drop_before_arming():
+    s = VehicleSession(0, 1, SessionConfig(streams=((30, 0.0), (33, 5.0))))
+    _feed_heartbeat(s, 0.0)
+    s.handle(_from(mavlink2.MAVLink_global_position_int_message(
+        100, 473977420, 85455940, 488000, 0, 0, 0, 0, 0)), 0.0)
+    s.commands.clear()  # as if every SET_MESSAGE_INTERVAL was acknowledged
+    s.check_streams({30: 0}, 0.0)
+    s.check_streams({30: 98}, 1.0)  # ATTITUDE still at 98 Hz: asked again
+    assert not s.streams_confirmed and s.events[-1][1] == "streams re-sent: [30]"
+    resent = [m for m in s.poll(1.0) if m.get_type() == "COMMAND_LONG"]
+    assert [(m.command, m.param1, m.param2) for m in resent] == [(511, 30.0, -1.0)]
+    s.commands.clear()
+    _feed_heartbeat(s, 1.1)
+    assert not any(m.get_type() == "COMMAND_LONG" and m.command == 400 for m in s.poll(1.1))
+    s.check_streams({30: 99}, 2.2)  # it stopped: confirmed, and only now may it arm
+    assert s.streams_confirmed
+    _feed_heartbeat(s, 2.3)
+    assert any(m.get_type() == "COMMAND_LONG" and m.command == 400 for m in s.poll(2.3))
+
+
+def test_start_up_is_paced_in_waves():
+    from mavswarm.twin.twins import Clock, Twins
+
+    sessions = [VehicleSession(i, i + 1, SessionConfig()) for i in range(7)]
+    twins = Twins(sessions, Clock(), 0.02, startup_wave=3)
+    for s in sessions:
+        s.phase = Phase.PREFLIGHT
+    twins.pace_startup()
+    assert [s.may_arm for s in sessions] == [True] * 3 + [False] * 4
+    sessions[0].phase = Phase.READY  # one is through: the next may arm
+    sessions[1].phase = Phase.CLIMBING
+    twins.pace_startup()
+    assert [s.may_arm for s in sessions] == [True] * 4 + [False] * 3

@@ -68,6 +68,7 @@ class Twins:
         self._last_gcs_hb = -1e9
         self.tick_errors = 0
         self.tick_error = ""
+        self._last_stream_check = -1e9
 
     def on_message(self, index: int, msg: mavlink2.MAVLink_message) -> None:
         """Route one decoded message to its session; wake the round loop on a fresh report."""
@@ -106,12 +107,28 @@ class Twins:
             self._last_gcs_hb = wall
             for ch in channels:
                 ch.send(self._gcs_hb)
+        if wall - self._last_stream_check >= 0.25:
+            self._last_stream_check = wall
+            self.check_streams(now)
         if self.pending:
             gone = [i for i in self.pending if not self.sessions[i].ready]
             if gone:
                 self.pending.difference_update(gone)
                 if not self.pending:
                     self.changed.set()
+
+    def check_streams(self, now: float) -> None:
+        """Feed each session still confirming its stream plan the counts it turned off."""
+        for s in self.sessions:
+            if s.streams_confirmed or s.phase is not Phase.PREFLIGHT:
+                continue
+            msgs = self.io.channels[s.index].traffic.msgs
+            counts = {}
+            for mid in s.off_streams:
+                cls = mavlink2.mavlink_map.get(mid)
+                entry = msgs.get(("rx", cls.msgname)) if cls is not None else None
+                counts[mid] = entry[0] if entry else 0
+            s.check_streams(counts, now)
 
     def on_gcs_message(self, msg: mavlink2.MAVLink_message) -> None:
         """A GCS frame on its way to the vehicles: sessions note what it overrides."""

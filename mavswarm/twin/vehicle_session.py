@@ -77,6 +77,7 @@ class VehicleSession:
     flown: bool = False  # ARM or NAV_TAKEOFF was commanded (or the vehicle was seen armed)
     may_arm: bool = True  # the start-up pacer's token (`Twins` hands them out in waves)
     stale_rounds: int = 0  # consecutive live rounds without a fresh report
+    streams_confirmed: bool = False  # the streams turned off were seen to stop
 
     def __post_init__(self) -> None:
         self.commands = CommandQueue(self.sysid, self.compid, self.cfg.retry_s, self.cfg.attempts)
@@ -93,6 +94,10 @@ class VehicleSession:
         self._land_s = math.inf  # when landing started
         self._land_push_s = -math.inf
         self._preflight_ok = False
+        self._stream_ref: tuple[float, dict[int, int]] | None = None
+        self._stream_resends = 0
+        if not self.off_streams:
+            self.streams_confirmed = True
 
     def learn_sysid(self, sysid: int) -> None:
         """Adopt the system id a dedicated link learned from the first autopilot heartbeat."""
@@ -332,8 +337,42 @@ class VehicleSession:
             self.commands.push(CMD_INTERVAL, (msg_id, interval_us), label=f"interval {msg_id}")
         self.commands.push(CMD_REQUEST, (mavlink2.MAVLINK_MSG_ID_HOME_POSITION,), label="home")
 
+    @property
+    def off_streams(self) -> tuple[int, ...]:
+        """Message ids this session turns off on its link."""
+        return tuple(mid for mid, hz in self.cfg.streams if hz <= 0)
+
+    def check_streams(self, counts: dict[int, int], now: float) -> None:
+        """Confirm the stream plan took effect: `counts` are the frames received so far of
+        each stream turned off. Streams still arriving after their SET_MESSAGE_INTERVAL are
+        asked again (up to 3 times); arming waits for this (PX4's firehose before the plan
+        takes effect is what starves a loaded server of ACKs)."""
+        if self.streams_confirmed or self.commands.busy or not self.ever_heard:
+            return
+        if self._stream_ref is None or now - self._stream_ref[0] < 1.0:
+            if self._stream_ref is None:
+                self._stream_ref = (now, counts)
+            return
+        t0, c0 = self._stream_ref
+        rate_ok = max(1.0, 0.5 * (now - t0))
+        still = [mid for mid, n in counts.items() if n - c0.get(mid, 0) > rate_ok]
+        self._stream_ref = (now, counts)
+        if not still:
+            self.streams_confirmed = True
+            self.events.append((now, "streams confirmed"))
+        elif self._stream_resends >= 3:
+            self.streams_confirmed = True
+            self.events.append((now, f"streams still on after 3 re-sends: {still}"))
+        else:
+            self._stream_resends += 1
+            self.events.append((now, f"streams re-sent: {still}"))
+            for mid in still:
+                self.commands.push(CMD_INTERVAL, (mid, -1), label=f"interval {mid}")
+
     def _preflight_ready(self) -> bool:
         t = self.tel
+        if not self.streams_confirmed:
+            return False
         if t.pos_boot_ms < 0 or math.isnan(t.home_alt_m):
             return False
         if t.health is None:
