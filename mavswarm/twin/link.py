@@ -26,6 +26,8 @@ from mavswarm.signing import enable_signing
 
 RX = "rx"
 TX = "tx"
+_MSG_MAP = mavlink2.mavlink_map
+_CRC_EXTRA = {mid: bytes((cls.crc_extra,)) for mid, cls in _MSG_MAP.items()}
 
 
 @dataclass
@@ -37,12 +39,14 @@ class Traffic:
 
     def add(self, direction: str, msg_type: str, nbytes: int) -> None:
         """Count one frame of `msg_type` and `nbytes` bytes in `direction` (RX or TX)."""
-        entry = self.msgs.get((direction, msg_type))
-        if entry is None:
-            self.msgs[(direction, msg_type)] = [1, nbytes]
-        else:
-            entry[0] += 1
-            entry[1] += nbytes
+        key = (direction, msg_type)
+        try:
+            entry = self.msgs[key]
+        except KeyError:
+            self.msgs[key] = [1, nbytes]
+            return
+        entry[0] += 1
+        entry[1] += nbytes
 
     def drop(self, kind: str, count: int = 1) -> None:
         """Count `count` dropped frames or datagrams of `kind`."""
@@ -239,13 +243,13 @@ class Link:
     def _count_header(self, data: bytes, i: int, size: int, magic: int, msgid: int,
                       owner) -> None:
         """Count a frame the twin does not read: CRC-checked when the dialect knows its id."""
-        frame = data[i : i + size]
-        cls = mavlink2.mavlink_map.get(msgid)
+        frame = data if i == 0 and size == len(data) else data[i : i + size]
+        cls = _MSG_MAP.get(msgid)
         if cls is None:
             name = f"UNKNOWN_{msgid}"
         else:
             end = size - (13 if magic == 0xFD and data[i + 2] & 1 else 0) - 2
-            crc = mcrf4xx(frame[1:end] + bytes((cls.crc_extra,)), 0xFFFF)
+            crc = mcrf4xx(_CRC_EXTRA[msgid], mcrf4xx(frame[1:end], 0xFFFF))
             if crc != (frame[end] | frame[end + 1] << 8):
                 self._drop("bad_crc")
                 return
@@ -253,7 +257,7 @@ class Link:
         self.last_accepted += 1
         self._count(RX, name, size, owner)
         if self.on_frame is not None:
-            self.on_frame(RX, bytes(frame))
+            self.on_frame(RX, frame if isinstance(frame, bytes) else bytes(frame))
 
     def _accept(self, m: mavlink2.MAVLink_message, out: list, owner=None) -> None:
         mtype = m.get_type()

@@ -128,15 +128,7 @@ def open_error(url: str, ep: Endpoint, exc: OSError) -> LinkOpenError:
     return LinkOpenError(f"cannot open the vehicle link {url}: {why}")
 
 
-class _Udp(asyncio.DatagramProtocol):
-    def __init__(self, owner: Transport) -> None:
-        self.owner = owner
-
-    def datagram_received(self, data: bytes, addr) -> None:
-        self.owner._datagram(data, addr[:2])
-
-    def error_received(self, exc: Exception) -> None:
-        self.owner.on_drop("socket_error")
+_RX_BURST = 256  # datagrams read per readiness callback (one event-loop pass each otherwise)
 
 
 class Transport:
@@ -154,7 +146,7 @@ class Transport:
         self._server: asyncio.AbstractServer | None = None
         self.peer: tuple[str, int] | None = None
         self.local_addr: tuple[str, int] | None = None
-        self._udp: asyncio.DatagramTransport | None = None
+        self._udp: socket.socket | None = None  # non-blocking, read in bursts
         self._writer: asyncio.StreamWriter | None = None
         self._reader_task: asyncio.Task | None = None
         self._fd: int | None = None
@@ -165,14 +157,10 @@ class Transport:
         loop = asyncio.get_running_loop()
         if ep.kind == "udpin":
             self.peer = ep.peer
-            kw = {"sock": self._sock} if self._sock is not None else {
-                "local_addr": (ep.host, ep.port)}
-            self._udp, _ = await loop.create_datagram_endpoint(lambda: _Udp(self), **kw)
+            self._open_udp(loop, (ep.host, ep.port))
         elif ep.kind == "udpout":
             self.peer = (_resolve(ep.host), ep.port)
-            self._udp, _ = await loop.create_datagram_endpoint(
-                lambda: _Udp(self), local_addr=("127.0.0.1" if self.peer[0] == "127.0.0.1"
-                                                else "0.0.0.0", 0))
+            self._open_udp(loop, ("127.0.0.1" if self.peer[0] == "127.0.0.1" else "0.0.0.0", 0))
         elif ep.kind == "tcp":
             reader, self._writer = await asyncio.open_connection(ep.host, ep.port)
             self._reader_task = asyncio.create_task(self._read_stream(reader))
@@ -180,12 +168,35 @@ class Transport:
             self._server = await asyncio.start_server(self._accept, ep.host, ep.port)
         else:
             self._open_serial(loop)
-        if self._udp is not None:
-            self.local_addr = self._udp.get_extra_info("sockname")[:2]
-            if RCVBUF_BYTES:
-                sock = self._udp.get_extra_info("socket")
-                with contextlib.suppress(OSError):
-                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+
+    def _open_udp(self, loop: asyncio.AbstractEventLoop, local: Address) -> None:
+        sock = self._sock
+        if sock is None:
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                sock.bind(local)
+            except OSError:
+                sock.close()
+                raise
+        sock.setblocking(False)
+        if RCVBUF_BYTES:
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+        self._udp = sock
+        self.local_addr = sock.getsockname()[:2]
+        loop.add_reader(sock.fileno(), self._read_udp)
+
+    def _read_udp(self) -> None:
+        sock = self._udp
+        for _ in range(_RX_BURST):
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # e.g. ICMP port unreachable reported on a connected path
+                self.on_drop("socket_error")
+                return
+            self._datagram(data, addr[:2])
 
     def _open_serial(self, loop: asyncio.AbstractEventLoop) -> None:
         fd = os.open(self.endpoint.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
@@ -235,10 +246,17 @@ class Transport:
         there is nobody to send to yet."""
         if self._udp is not None:
             dest = addr if addr is not None else self.peer
-            if dest is None or self._udp.is_closing():
+            if dest is None or self._udp.fileno() < 0:
                 self.on_drop("tx_no_peer")
                 return False
-            self._udp.sendto(data, dest)
+            try:
+                self._udp.sendto(data, dest)
+            except (BlockingIOError, InterruptedError):
+                self.on_drop("tx_buffer_full")
+                return False
+            except OSError:
+                self.on_drop("socket_error")
+                return False
             return True
         if self._writer is not None and not self._writer.is_closing():
             self._writer.write(data)
@@ -253,7 +271,9 @@ class Transport:
 
     def close(self) -> None:
         """Close the socket / stream / device (idempotent)."""
-        if self._udp is not None:
+        if self._udp is not None and self._udp.fileno() >= 0:
+            with contextlib.suppress(Exception):
+                asyncio.get_running_loop().remove_reader(self._udp.fileno())
             self._udp.close()
         if self._writer is not None:
             self._writer.close()
