@@ -26,17 +26,21 @@ flight:
   takeoff_alt_m: 5.0
   altitude_step_m: 2.0     # instance i flies at 5 + 2 i m above its home
   # the swarm first flies to run 0's start positions (spread on the map), then searches
-  arrival_tolerance_m: 1.0 # PX4 hovers within a few decimetres; >= 1 m (see notes/px4.md)
+  arrival_tolerance_m: 1.0 # PX4 hovers within a few decimetres; >= 1 m (docs/twin.md)
   round_timeout_s: 15.0    # wall clock
   setpoint_rate_hz: 10.0   # wall clock; PX4 leaves OFFBOARD ~1 s after the stream stops
   heartbeat_timeout_s: 3.0
   connect_timeout_s: 30.0
+  max_alt_m: 120.0         # no layer above this (the top layer here is 5 + 2 * 4 = 13 m)
+  min_live_fraction: 0.9   # 5 of 5 must come up, else land what flew and exit 2
+  land_timeout_s: 120.0    # retry NAV_LAND / DISARM until each is confirmed down, this long
 
 # PX4 SITL instance i sends its offboard/API link from UDP 14580+i to 127.0.0.1:14540+i.
 # The server binds 14540+i (a fixed port, so restarting the server is safe: PX4 locks onto
 # the first client) and accepts only datagrams from PX4's own port (?peer=...).
-# Instances >= 10 all send to 14549: for those use udpout:127.0.0.1:14580+i instead (the
-# server then talks first and PX4 locks onto it), or one shared udpin URL with sysids.
+# Instances >= 9 all send to 14549 (each from its own port 14580+i): list one shared
+# udpin:127.0.0.1:14549 for each with its sysid (i+1), e.g. {url: "udpin:127.0.0.1:14549",
+# sysid: 10}; the server answers each at its own address. Or udpout:127.0.0.1:14580+i.
 vehicles:
   connect:
     - udpin:127.0.0.1:14540?peer=127.0.0.1:14580

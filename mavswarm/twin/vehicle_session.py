@@ -5,11 +5,13 @@
 start-up / landing sequence on. Nothing here touches a socket or the wall clock, so every
 timeout is tested by passing `now`.
 
-Start-up, as PX4 wants it (see shared/notes/px4.md): heartbeat -> configure streams
-(SET_MESSAGE_INTERVAL) and ask for HOME_POSITION -> wait for position, home and health ->
-(HOLD first when the vehicle is still in OFFBOARD from an earlier flight) -> ARM ->
-NAV_TAKEOFF to this vehicle's altitude layer (AMSL) -> stream the setpoint for `lead_s` ->
-DO_SET_MODE OFFBOARD -> READY. Landing: HOLD, NAV_LAND, wait for the ground, DISARM.
+Start-up, as PX4 wants it (docs/twin.md, "PX4 facts the server relies on"): heartbeat ->
+configure streams (SET_MESSAGE_INTERVAL), confirmed by seeing the turned-off streams stop,
+and ask for HOME_POSITION -> wait for position, home and health -> wait for the pacer's token
+and a fresh heartbeat -> (HOLD first when the vehicle is still in OFFBOARD from an earlier
+flight) -> ARM -> NAV_TAKEOFF to this vehicle's altitude layer (AMSL) at once (before PX4's
+COM_DISARM_PRFLT) -> stream the setpoint for `lead_s` -> DO_SET_MODE OFFBOARD -> READY.
+Landing and the end states: `session_safety`.
 Setpoints are SET_POSITION_TARGET_GLOBAL_INT in MAV_FRAME_GLOBAL_INT (5, AMSL = home + layer),
 never frame 6 (PX4 v1.16 bug) and never LOCAL_NED (each PX4 has its own local origin).
 """
@@ -21,13 +23,13 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavswarm.twin.commands import CommandQueue, command_name
+from mavswarm.twin.commands import CommandQueue
 from mavswarm.twin.frames import horizontal_distance_m
+from mavswarm.twin.session_safety import SafetyMixin
 from mavswarm.twin.vehicle_state import (
     ARMED_FLAG,
     CMD_ARM,
     CMD_INTERVAL,
-    CMD_LAND,
     CMD_REQUEST,
     CMD_SET_MODE,
     CMD_TAKEOFF,
@@ -37,7 +39,6 @@ from mavswarm.twin.vehicle_state import (
     POSITION_ONLY_MASK,
     PREARM_HEALTH,
     PX4_HOLD,
-    PX4_LAND,
     PX4_OFFBOARD,
     SERVER_COMPID,
     SERVER_SYSID,
@@ -48,14 +49,9 @@ from mavswarm.twin.vehicle_state import (
 )
 
 __all__ = ["Phase", "Report", "SessionConfig", "Telemetry", "VehicleSession"]
-# what a GCS sends that flies the vehicle: mode, arm/disarm, take-off, land, RTL, reposition,
-# mission start, loiter, termination; and the direct setpoint / mode / stick messages
-GCS_TAKEOVER_COMMANDS = frozenset({176, 400, 22, 21, 20, 192, 300, 17, 185})
-GCS_TAKEOVER_MESSAGES = frozenset({"SET_MODE", "SET_POSITION_TARGET_LOCAL_NED",
-                                   "SET_POSITION_TARGET_GLOBAL_INT", "MANUAL_CONTROL"})
 
 @dataclass
-class VehicleSession:
+class VehicleSession(SafetyMixin):
     """Twin of vehicle `index` (MAVLink system `sysid`, autopilot component `compid`)."""
 
     index: int
@@ -178,27 +174,6 @@ class VehicleSession:
         self.tel.health = msg.onboard_control_sensors_health
         self.tel.present = msg.onboard_control_sensors_present
 
-    def note_gcs(self, msg: mavlink2.MAVLink_message, now: float) -> None:
-        """A GCS's frame to this vehicle: one that flies it (a mode, arming, landing, a
-        setpoint) takes the vehicle out of the swarm (phase GCS, reported, not fought over);
-        the server still lands it at the end of the mission."""
-        mtype = msg.get_type()
-        if mtype in ("COMMAND_LONG", "COMMAND_INT"):
-            if msg.command not in GCS_TAKEOVER_COMMANDS:
-                return
-            what = command_name(msg.command)
-        elif mtype in GCS_TAKEOVER_MESSAGES:
-            what = mtype
-        else:
-            return
-        if self.phase in (Phase.LANDING, Phase.DONE, Phase.FAILED, Phase.GCS):
-            self.events.append((now, f"gcs: {what}"))
-            return
-        self.events.append((now, f"gcs: {what}: out of the swarm"))
-        self.commands.clear()
-        self._waiting = False
-        self._enter(Phase.GCS, now)
-
     # ---- round interface ----------------------------------------------------------------
     @property
     def ready(self) -> bool:
@@ -266,51 +241,6 @@ class VehicleSession:
             out.append(self._setpoint(now))
         return out
 
-    def start_landing(self, now: float) -> None:
-        """Land (HOLD, NAV_LAND, then DISARM on the ground) if this vehicle ever flew; retried
-        by `poll` until it is confirmed landed and disarmed (see `confirmed_down`)."""
-        if self.phase is Phase.LANDING or (self.phase is Phase.DONE and self._land_s < math.inf):
-            return
-        self.commands.clear()
-        self._waiting = False
-        self._land_s = now
-        if not self.must_land:
-            self._enter(Phase.DONE, now)
-            return
-        self._enter(Phase.LANDING, now)
-        self.events.append((now, "landing"))
-        if not self.lost and self.tel.mode != PX4_LAND:
-            self.commands.push(CMD_SET_MODE, (MODE_FLAGS, *PX4_HOLD), label="hold")
-        self._push_land(now)
-
-    @property
-    def must_land(self) -> bool:
-        """This vehicle was commanded to arm or take off, or was seen armed or in the air."""
-        return self.flown or self.tel.armed or self.tel.landed_state not in (0, ON_GROUND)
-
-    @property
-    def confirmed_down(self) -> bool:
-        """Landed and disarmed, both reported (EXTENDED_SYS_STATE, HEARTBEAT) since landing
-        started; or never flown by this server."""
-        if not self.must_land:
-            return True
-        return (self._ground_s >= self._land_s and self._hb_disarmed_s >= self._land_s
-                and not self.tel.armed and self.tel.landed_state == ON_GROUND)
-
-    def end_state(self) -> str:
-        """landed | not_flown | never_connected | unreachable | airborne (not confirmed down)."""
-        if not self.ever_heard:
-            return "never_connected"
-        if not self.must_land:
-            return "not_flown"
-        if self.confirmed_down:
-            return "landed"
-        return "unreachable" if self.lost else "airborne"
-
-    def _push_land(self, now: float) -> None:
-        self._land_push_s = now
-        self.commands.push(CMD_LAND, (), label="land")
-
     # ---- sequence -----------------------------------------------------------------------
     def _enter(self, phase: Phase, now: float) -> None:
         self.phase = phase
@@ -336,38 +266,6 @@ class VehicleSession:
             interval_us = 1e6 / rate_hz if rate_hz > 0 else -1
             self.commands.push(CMD_INTERVAL, (msg_id, interval_us), label=f"interval {msg_id}")
         self.commands.push(CMD_REQUEST, (mavlink2.MAVLINK_MSG_ID_HOME_POSITION,), label="home")
-
-    @property
-    def off_streams(self) -> tuple[int, ...]:
-        """Message ids this session turns off on its link."""
-        return tuple(mid for mid, hz in self.cfg.streams if hz <= 0)
-
-    def check_streams(self, counts: dict[int, int], now: float) -> None:
-        """Confirm the stream plan took effect: `counts` are the frames received so far of
-        each stream turned off. Streams still arriving after their SET_MESSAGE_INTERVAL are
-        asked again (up to 3 times); arming waits for this (PX4's firehose before the plan
-        takes effect is what starves a loaded server of ACKs)."""
-        if self.streams_confirmed or self.commands.busy or not self.ever_heard:
-            return
-        if self._stream_ref is None or now - self._stream_ref[0] < 1.0:
-            if self._stream_ref is None:
-                self._stream_ref = (now, counts)
-            return
-        t0, c0 = self._stream_ref
-        rate_ok = max(1.0, 0.5 * (now - t0))
-        still = [mid for mid, n in counts.items() if n - c0.get(mid, 0) > rate_ok]
-        self._stream_ref = (now, counts)
-        if not still:
-            self.streams_confirmed = True
-            self.events.append((now, "streams confirmed"))
-        elif self._stream_resends >= 3:
-            self.streams_confirmed = True
-            self.events.append((now, f"streams still on after 3 re-sends: {still}"))
-        else:
-            self._stream_resends += 1
-            self.events.append((now, f"streams re-sent: {still}"))
-            for mid in still:
-                self.commands.push(CMD_INTERVAL, (mid, -1), label=f"interval {mid}")
 
     def _preflight_ready(self) -> bool:
         t = self.tel
@@ -469,27 +367,6 @@ class VehicleSession:
             self.events.append((now, "offboard re-entered"))
             self.commands.push(CMD_SET_MODE, (MODE_FLAGS | ARMED_FLAG, *PX4_OFFBOARD),
                                label="offboard")
-
-    def _step_landing(self, now: float) -> None:
-        """Retry until confirmed down: NAV_LAND while not on the ground, DISARM once it is,
-        a request for EXTENDED_SYS_STATE when only the landed state is missing."""
-        if self.confirmed_down:
-            self.events.append((now, "landed"))
-            self._enter(Phase.DONE, now)
-            return
-        if self.commands.busy or now - self._land_push_s < self.cfg.land_retry_s:
-            return
-        t = self.tel
-        on_ground = t.landed_state == ON_GROUND and self._ground_s >= self._land_s
-        self._land_push_s = now
-        if on_ground and t.armed:
-            self.commands.push(CMD_ARM, (0,), label="disarm")
-        elif not t.armed and self._hb_disarmed_s >= self._land_s:
-            self.commands.push(CMD_REQUEST, (mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,),
-                               label="landed state")
-        elif t.mode != PX4_LAND or self.commands.log[-1:] and self.commands.log[-1].label \
-                == "land" and self.commands.log[-1].result != "ACCEPTED":
-            self._push_land(now)
 
     def _recover(self, now: float) -> None:
         """After a rejoin: go on in offboard if still flying, else start over from preflight."""
