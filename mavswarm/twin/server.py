@@ -52,14 +52,15 @@ SLOW_STREAMS = ((mavlink2.MAVLINK_MSG_ID_SYS_STATUS, 0.5),
 class TwinOptions:
     """Server knobs that are not part of the mission (benchmarks and tests tune them).
 
-    telemetry_hz: GLOBAL_POSITION_INT and CHEM rate asked of each vehicle (vehicle time);
+    telemetry_hz: GLOBAL_POSITION_INT and CHEM rate asked of each vehicle (vehicle time;
+    None: 5 Hz, lowered for big fast emulated fleets, see `telemetry_rate_hz`);
     land_wait_s: landing timeout (wall), None = the mission's flight.land_timeout_s;
     startup_timeout_s: wall-clock cap on bringing the swarm up; startup_wave: at most this many
     vehicles between ARM and OFFBOARD at once (0 = all); stream_off: also turn off the
     streams the twin does not read (on its own link only).
     """
 
-    telemetry_hz: float = 5.0
+    telemetry_hz: float | None = None
     land_wait_s: float | None = None
     startup_timeout_s: float = 300.0
     startup_wave: int = 50
@@ -107,15 +108,33 @@ def layer_alt_m(mission: Mission, index: int) -> float:
     return mission.flight.layer_alt_m(index)
 
 
+TELEMETRY_BUDGET_MSGS_S = 20_000.0  # position + reading messages per wall second, all vehicles
+
+
+def telemetry_rate_hz(mission: Mission, opts: TwinOptions) -> float:
+    """The position/reading rate per vehicle (vehicle time): `opts.telemetry_hz`, else 5 Hz,
+    lowered (to at least 0.5 Hz) so that an emulated fleet at its speed factor (lockstep
+    counted as 20x) stays within TELEMETRY_BUDGET_MSGS_S of wall-clock traffic."""
+    if opts.telemetry_hz is not None:
+        return opts.telemetry_hz
+    em = mission.vehicles.emulate
+    if em is None:
+        return 5.0
+    speed = 20.0 if em.lockstep else em.speed_factor
+    per_hz = 2 * mission.agents.count * speed  # position + reading, wall msgs/s per Hz
+    return max(0.5, min(5.0, TELEMETRY_BUDGET_MSGS_S / per_hz))
+
+
 def stream_plan(mission: Mission, opts: TwinOptions) -> tuple[tuple[int, float], ...]:
     """(message id, rate Hz in vehicle time; 0 = off) the twin asks of every vehicle."""
+    hz = telemetry_rate_hz(mission, opts)
     keep = dict(GCS_STREAMS) if mission.gcs_forward else {}
     streams = tuple((mid, keep.get(mid, 0.0)) for mid in UNUSED_STREAMS) if opts.stream_off \
         else ()
     streams += SLOW_STREAMS
-    streams += ((mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, opts.telemetry_hz),)
+    streams += ((mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, hz),)
     if mission.sensor.source == "vehicle":
-        streams += ((mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, opts.telemetry_hz),)
+        streams += ((mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, hz),)
     return streams
 
 
@@ -300,7 +319,8 @@ class _Context:
         n = len(twins.sessions)
         need = max(1, math.ceil(f.min_live_fraction * n - 1e-9))
         self.stage = "connecting"
-        await twins.wait_phases(lambda s: s.ever_heard, f.connect_timeout_s)
+        await twins.wait_phases(lambda s: s.ever_heard, f.connect_timeout_s,
+                                report=self._startup_progress)
         now = twins.clock.now()
         for s in twins.sessions:
             if not s.ever_heard:
@@ -310,7 +330,8 @@ class _Context:
             raise MissionAbortError(EXIT_BAD_INPUT, startup_failures(twins.sessions, heard, need,
                                                                      "answered", self.urls))
         self.stage = "start-up"
-        await twins.wait_phases(settled, self.opts.startup_timeout_s)
+        await twins.wait_phases(settled, self.opts.startup_timeout_s,
+                                report=self._startup_progress)
         now = twins.clock.now()
         for s in twins.sessions:
             if not settled(s):
@@ -326,6 +347,16 @@ class _Context:
             raise MissionAbortError(EXIT_FAILED, f"mission stopped: {exc}",
                                     "no vehicle left") from None
 
+    def _startup_progress(self) -> None:
+        if not self.progress:
+            return
+        ss = self.twins.sessions
+        heard = sum(s.ever_heard for s in ss)
+        ready = sum(s.ready for s in ss)
+        failed = sum(bool(s.failure) for s in ss)
+        print(f"\rstart-up: {heard}/{len(ss)} answered, {ready} ready, {failed} failed",
+              end="", file=sys.stderr, flush=True)
+
     async def _land(self) -> None:
         """Land every vehicle that flew; retry until all are confirmed down, the landing
         timeout passes, or a second signal says stop waiting."""
@@ -339,7 +370,8 @@ class _Context:
             self.opts.on_land(self.fleet)
         timeout = self.opts.land_wait_s
         timeout = self.mission.flight.land_timeout_s if timeout is None else timeout
-        waiter = asyncio.ensure_future(twins.wait_phases(down, timeout))
+        waiter = asyncio.ensure_future(twins.wait_phases(down, timeout,
+                                                         report=self._landing_progress))
         hard = asyncio.ensure_future(self.stop.hard.wait())
         try:
             await asyncio.wait({waiter, hard}, return_when=asyncio.FIRST_COMPLETED)
@@ -347,6 +379,12 @@ class _Context:
             for t in (waiter, hard):
                 t.cancel()
             twins.send_due()  # flush the last commands
+
+    def _landing_progress(self) -> None:
+        if self.progress:
+            n = sum(down(s) for s in self.twins.sessions)
+            print(f"\rlanding: {n}/{len(self.twins.sessions)} confirmed down", end="",
+                  file=sys.stderr, flush=True)
 
     def _judge_landing(self, code: int) -> int:
         """Record end states; a vehicle not confirmed down makes a clean exit non-zero."""

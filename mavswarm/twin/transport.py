@@ -128,7 +128,10 @@ def open_error(url: str, ep: Endpoint, exc: OSError) -> LinkOpenError:
     return LinkOpenError(f"cannot open the vehicle link {url}: {why}")
 
 
-_RX_BURST = 256  # datagrams read per readiness callback (one event-loop pass each otherwise)
+# datagrams read per readiness callback: one event-loop pass each otherwise, but all open UDP
+# links share one budget per pass, so a thousand links cannot starve timers and signals
+_RX_BUDGET = 1024
+_open_udp_links = [0]
 
 
 class Transport:
@@ -185,10 +188,11 @@ class Transport:
         self._udp = sock
         self.local_addr = sock.getsockname()[:2]
         loop.add_reader(sock.fileno(), self._read_udp)
+        _open_udp_links[0] += 1
 
     def _read_udp(self) -> None:
         sock = self._udp
-        for _ in range(_RX_BURST):
+        for _ in range(max(4, _RX_BUDGET // max(1, _open_udp_links[0]))):
             try:
                 data, addr = sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
@@ -275,6 +279,7 @@ class Transport:
             with contextlib.suppress(Exception):
                 asyncio.get_running_loop().remove_reader(self._udp.fileno())
             self._udp.close()
+            _open_udp_links[0] -= 1
         if self._writer is not None:
             self._writer.close()
         if self._server is not None:

@@ -165,12 +165,19 @@ class Twins:
             self.pending = set()
 
     async def wait_phases(self, done: Callable[[VehicleSession], bool], timeout_wall_s: float,
-                          poll_wall_s: float = 0.02) -> bool:
-        """Wait until `done(s)` holds for every session; False on timeout."""
+                          poll_wall_s: float = 0.02,
+                          report: Callable[[], None] | None = None) -> bool:
+        """Wait until `done(s)` holds for every session; False on timeout. `report` is
+        called about twice a second (progress)."""
         deadline = time.monotonic() + timeout_wall_s
+        shown = 0.0
         while not all(done(s) for s in self.sessions):
-            if time.monotonic() > deadline:
+            now = time.monotonic()
+            if now > deadline:
                 return False
+            if report is not None and now - shown >= 0.5:
+                shown = now
+                report()
             await asyncio.sleep(poll_wall_s)
         return True
 
