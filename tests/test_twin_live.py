@@ -18,7 +18,7 @@ from mavswarm.twin.server import TwinOptions, run_mission
 from mavswarm.twin.tlog import read_tlog
 
 ROOT = Path(__file__).resolve().parents[1]
-FAST = TwinOptions(land_wait_s=20.0)
+FAST = TwinOptions(land_wait_s=90.0)  # outcome-bound: landing from up to 108 m, shared cores
 
 
 def small_mission(n: int = 6, seed: int = 1, rounds: int = 150, **extra) -> object:
@@ -46,7 +46,7 @@ def summary(out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(400)  # ~25 s on a quiet machine; the 2 cores are shared
 def test_spill_search_mission_converges_live_and_dt_counts_equal_2i(tmp_path):
     mission = load_mission(ROOT / "missions" / "spill_search.yaml")
     n = mission.agents.count
@@ -66,7 +66,8 @@ def test_spill_search_mission_converges_live_and_dt_counts_equal_2i(tmp_path):
     assert not (tmp_path / "INCOMPLETE").exists()
     assert (tmp_path / "convergence.png").stat().st_size > 1000
     assert len(read_tlog(tmp_path / "mission.tlog")) == t["tlog_frames"]
-    assert all(v["phase"] == "done" for v in s["vehicles"])
+    assert all(v["phase"] == "done" and v["end_state"] == "landed" for v in s["vehicles"])
+    assert s["end_states"] == {"landed": n} and s["lost_ever"] == 0
 
 
 @pytest.mark.timeout(240)
@@ -147,11 +148,16 @@ def test_killing_20_percent_mid_mission_still_completes_and_reports_who_when(tmp
         if t == 25:
             fleet.revive(killed[1])
 
-    m = small_mission(n=10, rounds=200)
+    m = small_mission(n=10, rounds=200, metrics={"fraction": 0.8})
+    # vehicle 2 never comes back: it cannot be confirmed down, so the run exits 3 naming it
     assert run_mission(m, tmp_path, progress=False,
-                       options=TwinOptions(land_wait_s=20.0, on_round=faults)) == 0
+                       options=TwinOptions(land_wait_s=20.0, on_round=faults)) == 3
     s = summary(tmp_path)
-    assert s["complete"] and s["result"]["final"]["within"] >= 0.9
+    assert s["result"]["stop_reason"] == "stop criterion"
+    assert s["result"]["final"]["within"] >= 0.8 and s["result"]["final"]["live"] == 9
+    assert s["not_down"] == [2] and s["vehicles"][2]["end_state"] == "unreachable"
+    assert [v["end_state"] for i, v in enumerate(s["vehicles"]) if i != 2] == ["landed"] * 9
+    assert s["lost_ever"] == 2 and s["lost_at_end"] == 1
     lost = {e["vehicle"]: e["round"] for e in s["lost"]}
     assert sorted(lost) == killed and all(5 <= r <= 8 for r in lost.values())
     events = [e["event"] for e in s["vehicles"][killed[1]]["events"]]

@@ -100,7 +100,8 @@ def _result(ctx: _Context):
 
 def stop_reason(ctx: _Context) -> str:
     """Why the mission ended: the round loop's reason, or what cut it short."""
-    return ctx.stop_reason or _result(ctx).stop_reason or "not started"
+    res = _result(ctx)
+    return ctx.stop_reason or res.stop_reason or ("interrupted" if res.rounds else "not started")
 
 
 def lost_counts(ctx: _Context) -> tuple[int, int]:
