@@ -147,3 +147,31 @@ def test_serial_link_over_a_pty():
         os.close(slave)
     assert got == [3, 3]
     assert echoed[0] == 0xFD  # the server's frame went out over the device
+
+
+@pytest.mark.timeout(30)
+def test_tcpin_link_serves_the_first_client():
+    port = free_port()
+
+    async def main() -> tuple[list[int], bytes]:
+        got: list[int] = []
+        io = FleetIO([(f"tcpin:127.0.0.1:{port}", 4)], lambda i, m: got.append(m.get_srcSystem()),
+                     round_traffic=Traffic())
+        await io.open()
+        try:
+            reader, writer = await asyncio.open_connection("127.0.0.1", port)
+            writer.write(hb_from(4) + hb_from(4))
+            await writer.drain()
+            for _ in range(200):
+                if len(got) >= 2:
+                    break
+                await asyncio.sleep(0.01)
+            io.channels[0].send(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
+            echoed = await asyncio.wait_for(reader.read(64), 5)
+            writer.close()
+        finally:
+            io.close()
+        return got, echoed
+
+    got, echoed = asyncio.run(main())
+    assert got == [4, 4] and echoed[0] == 0xFD
