@@ -106,7 +106,8 @@ class FlightSpec:
     layer, so a converging swarm cannot collide), or with `altitude_layers: N` at
     takeoff_alt_m + (index mod N) * altitude_step_m (shared layers: a real flight then needs
     horizontal separation); no layer may exceed max_alt_m (above home; 120 m, the usual legal
-    ceiling). A setpoint is reached within arrival_tolerance_m; a round waits at most
+    ceiling; checked by `check_layers` when a mission is flown live, since the offline engine
+    has no altitudes). A setpoint is reached within arrival_tolerance_m; a round waits at most
     round_timeout_s (wall clock). After start-up at least min_live_fraction of the swarm must be
     flying, or the mission lands what it has and fails. Landing is retried until every vehicle
     is confirmed landed and disarmed, for at most land_timeout_s (wall clock)."""
@@ -249,7 +250,6 @@ class Mission:
         if self.signing_key is not None:
             _check(re.fullmatch(r"[0-9a-fA-F]{64}", self.signing_key) is not None,
                    "signing_key", self.signing_key, "must be 64 hex digits (32 bytes)")
-        self.flight.check_layers(self.agents.count)
         if self.vehicles.connect:
             _check(len(self.vehicles.connect) == self.agents.count, "vehicles.connect",
                    len(self.vehicles.connect), f"must list agents.count ({self.agents.count}) "

@@ -56,20 +56,38 @@ def test_cli_bad_url_exits_2_and_writes_nothing(tmp_path):
     assert not out.exists()
 
 
+def _layers_ok(data: dict):
+    m = parse_mission(data)
+    m.flight.check_layers(m.agents.count)
+    return m
+
+
 def test_altitude_layers_are_checked_against_max_alt():
-    ok = parse_mission({"agents": {"count": 50}})  # 10 + 49 * 2 = 108 m <= 120 m
+    ok = _layers_ok({"agents": {"count": 50}})  # 10 + 49 * 2 = 108 m <= 120 m
     assert ok.flight.layer_alt_m(49) == 108.0
     with pytest.raises(MissionError, match=r"flight.max_alt_m: the top altitude layer is 408 m"
                                            r".*only 56 layer\(s\) fit"):
-        parse_mission({"agents": {"count": 200}})
+        _layers_ok({"agents": {"count": 200}})
     with pytest.raises(MissionError, match="only 6 layer"):
-        parse_mission({"agents": {"count": 10}, "flight": {"max_alt_m": 20.0}})
-    cyc = parse_mission({"agents": {"count": 1000}, "flight": {"altitude_layers": 50}})
+        _layers_ok({"agents": {"count": 10}, "flight": {"max_alt_m": 20.0}})
+    cyc = _layers_ok({"agents": {"count": 1000}, "flight": {"altitude_layers": 50}})
     assert [cyc.flight.layer_alt_m(i) for i in (0, 1, 49, 50, 999)] == [10, 12, 108, 10, 108]
     with pytest.raises(MissionError, match="flight.altitude_layers"):
         parse_mission({"flight": {"altitude_layers": 0}})
     with pytest.raises(MissionError, match="flight.min_live_fraction"):
         parse_mission({"flight": {"min_live_fraction": 1.5}})
+    parse_mission({"agents": {"count": 10000}})  # offline runs have no altitudes
+
+
+@pytest.mark.timeout(60)
+def test_cli_run_rejects_layers_above_max_alt_and_writes_nothing(tmp_path):
+    mfile = tmp_path / "m.yaml"
+    mfile.write_text(yaml.safe_dump({"agents": {"count": 200}}))
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "mavswarm", "run", str(mfile), "--out", str(out),
+                           "--quiet"], cwd=ROOT, capture_output=True, text=True, timeout=50)
+    assert proc.returncode == 2 and "only 56 layer(s) fit" in proc.stderr
+    assert not out.exists()
 
 
 def _frame(msg, sysid: int = 1) -> bytes:

@@ -99,7 +99,10 @@ class Stopper:
 
 def run_mission(mission: Mission, out_dir: Path, progress: bool = True,
                 options: TwinOptions | None = None) -> int:
-    """Fly `mission` live and write its run folder to `out_dir`; returns the exit code."""
+    """Fly `mission` live and write its run folder to `out_dir`; returns the exit code.
+    Raises MissionError (nothing opened, nothing written) when its altitude layers exceed
+    flight.max_alt_m."""
+    mission.flight.check_layers(mission.agents.count)
     return asyncio.run(_run(mission, Path(out_dir), progress, options or TwinOptions()))
 
 
