@@ -18,6 +18,7 @@ from mavswarm.twin.fleet_io import FleetIO
 from mavswarm.twin.vehicle_session import Phase, VehicleSession
 
 GCS_HEARTBEAT_PERIOD_S = 1.0
+STALL_S = 1.0  # a ticker gap longer than this is the server's stall, not a vehicle's silence
 
 
 class Clock:
@@ -69,6 +70,8 @@ class Twins:
         self.tick_errors = 0
         self.tick_error = ""
         self._last_stream_check = -1e9
+        self._last_tick = None
+        self.stalls_s = 0.0  # time the server itself was stalled (not the vehicles' fault)
 
     def on_message(self, index: int, msg: mavlink2.MAVLink_message) -> None:
         """Route one decoded message to its session; wake the round loop on a fresh report."""
@@ -98,6 +101,14 @@ class Twins:
         """One ticker step: poll every session and send what is due."""
         now = self.clock.now()
         channels = self.io.channels
+        if self._last_tick is not None and now - self._last_tick > STALL_S:
+            # the server got no CPU for a while: its vehicles' heartbeats are still queued in
+            # the sockets, so that time does not count towards their heartbeat timeout
+            gap = now - self._last_tick
+            self.stalls_s += gap
+            for s in self.sessions:
+                s.last_heartbeat_s += gap
+        self._last_tick = now
         self.pace_startup()
         for s in self.sessions:
             for m in s.poll(now):
