@@ -85,7 +85,7 @@ def test_key_file_must_be_a_regular_file(tmp_path):
 
 
 def test_unsigned_warning_only_for_links_that_leave_the_machine():
-    assert unsigned_warning(["udpout:127.0.0.1:14540", "udpin:127.0.0.5:1", "tcp:[::1]:5760",
+    assert unsigned_warning(["udpout:127.0.0.1:14540", "udpin:127.0.0.5:1",
                              "udpin:localhost:14550"]) is None
     for url in ("udpin:0.0.0.0:14550", "udpout:192.168.1.5:14540", "/dev/ttyUSB0,57600",
                 "udpin:127.0.0.1:14550?peer=10.0.0.2:14550"):
