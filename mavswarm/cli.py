@@ -1,4 +1,4 @@
-"""Command line: simulate, experiment, run, emulate. Bad input exits 2 with a clear message."""
+"""Command line: simulate, sweep, experiment, run, emulate. Bad input exits 2, clearly."""
 
 from __future__ import annotations
 
@@ -44,6 +44,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--runs", type=_positive_int("--runs"))
     e.add_argument("--seed", type=_positive_int("--seed"), default=0)
     e.add_argument("--out", type=Path)
+    from mavswarm.sweeps.cli import add_dask_arguments, add_sweep_parser
+
+    add_dask_arguments(e, _positive_int("--workers"))
+    add_sweep_parser(sub, _positive_int("--runs"))
     r = sub.add_parser("run", help="fly a mission live over MAVLink (embedded emulator or PX4)")
     r.add_argument("mission", type=Path)
     r.add_argument("--out", type=Path)
@@ -51,7 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
                         formatter_class=argparse.RawDescriptionHelpFormatter,
                         epilog=_emulate_epilog())
     _add_emulate(em)
-    for q in (s, e, r):
+    for q in (s, e, r, sub.choices["sweep"]):
         q.add_argument("--quiet", action="store_true", help="no progress output")
     return p
 
@@ -87,14 +91,14 @@ def _dispatch(args: argparse.Namespace) -> int:
         from sim_backend.cli import run_emulate
 
         return run_emulate(args)
-    if args.command == "experiment":
-        from mavswarm.experiments import run_experiment
+    if args.command == "sweep":
+        from mavswarm.sweeps.cli import run_sweep_command
 
-        out = args.out or default_out(args.name)
-        check_out(out)
-        run_experiment(args.name, out, runs=args.runs, seed=args.seed, progress=not args.quiet)
-        print(f"wrote {out}")
-        return 0
+        return run_sweep_command(args)
+    if args.command == "experiment":
+        from mavswarm.experiments import run_experiment_command
+
+        return run_experiment_command(args)
     mission = load_mission(args.mission)
     out = args.out or default_out(args.command)
     check_out(out)

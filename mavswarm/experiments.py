@@ -1,215 +1,162 @@
-"""The paper's experiments (Sec. IV) and the loss sweep beyond it, with CSV/JSON/PNG outputs."""
+"""The paper's experiments (Sec. IV) and the loss sweep beyond it, as sweep files.
+
+Each experiment is `missions/sweeps/NAME.yaml`, run by the sweep machinery (Dask, per-run rows,
+confidence intervals, resume); this module adds the paper's figure layouts, drawn from the
+sweep folder's CSV files with bands: 5-95% of runs around curves, 95% CIs around medians.
+"""
 
 from __future__ import annotations
 
-import dataclasses
+import argparse
 from collections.abc import Callable
-from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
+import yaml
 
-from mavswarm.core.channel import ChannelConfig
-from mavswarm.mission import AgentsSpec, MetricsSpec, Mission
-from mavswarm.montecarlo import SimResult, simulate
-from mavswarm.report import atomic_dir, median_or_never, pyplot, write_csv, write_json
+from mavswarm.sweeps.plots import COLUMN_IN, SweepData, save, style
 
-
-@dataclass(frozen=True)
-class Setting:
-    """One curve of an experiment: a label, a group (plot panel) and its mission."""
-
-    label: str
-    group: str
-    mission: Mission
-    x: float = 0.0
+SWEEPS_DIR = Path(__file__).resolve().parents[1] / "missions" / "sweeps"
+EXPERIMENTS = ("d2d-vs-bs", "bs-vs-dt", "loss")
 
 
-BASE = Mission(name="paper", rounds=300, metrics=MetricsSpec(stop_at_fraction=False))
+def sweep_file(name: str) -> Path:
+    """The sweep file of experiment `name`."""
+    return SWEEPS_DIR / f"{name}.yaml"
 
 
-def _with(m: Mission, agents: int | None = None, **scheme: object) -> Mission:
-    new = replace(m, scheme=replace(m.scheme, **scheme))
-    return replace(new, agents=AgentsSpec(agents)) if agents else new
+def run_experiment(name: str, out: Path | None, runs: int | None = None,
+                   seed: int | None = None, *, scheduler: str | None = None,
+                   workers: int | None = None, progress: bool = True) -> object:
+    """Run (or resume) experiment `name` into folder `out`; return the SweepResult."""
+    from mavswarm.sweeps.engine import sweep
+    from mavswarm.sweeps.spec import SweepError, parse_sweep
+
+    path = sweep_file(name)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise SweepError(f"{path}: cannot read the sweep file ({exc.strerror})") from None
+    if seed is not None:
+        data["seed"] = seed
+    sw = parse_sweep(data, base_dir=path.parent, runs=runs)
+    if out is None:
+        from mavswarm.report import default_out
+
+        out = default_out(name)
+    return sweep(sw, out, scheduler=scheduler, workers=workers, progress=progress)
 
 
-def d2d_vs_bs_settings() -> list[Setting]:
-    """Fig. d2d_vs_bs: 50 agents; D2D r in {10,25,50,100,200} m, BS K in {1,2,5,10,49}, DT."""
-    out = [Setting(f"D2D r={r} m", "D2D", _with(BASE, 50, kind="d2d", radius_m=float(r)), r)
-           for r in (10, 25, 50, 100, 200)]
-    out += [Setting(f"BS K={k}", "BS", _with(BASE, 50, kind="bs", k=k), k)
-            for k in (1, 2, 5, 10, 49)]
-    out.append(Setting("DT", "DT", _with(BASE, 50, kind="dt")))
-    return out
+def run_experiment_command(args: argparse.Namespace) -> int:
+    """`mavswarm experiment NAME`: exit 0, 2 (bad input), 130 / 143 (interrupted)."""
+    from mavswarm.sweeps.cli import report_run
+    from mavswarm.sweeps.engine import SweepInterrupted
+
+    return report_run(lambda: run_experiment(args.name, args.out, args.runs, args.seed,
+                                       scheduler=args.scheduler, workers=args.workers,
+                                       progress=not args.quiet), SweepInterrupted)
 
 
-def bs_vs_dt_settings(budget: int = 1000) -> list[Setting]:
-    """Fig. comparison_bs_dt: I in {5..200}, budget 1000 transmissions, total and per round.
-
-    Total budget: BS K=1 (4I per round, the cheapest BS round), DT 2I per round, each until
-    the next round would exceed the budget. Per-round budget: BS K = min(I-1, floor(cap/4I))
-    (one inquiry for floor(cap/4) random agents if not one each fits), DT serves up to cap/2.
-    """
-    out = []
-    for n in (5, 10, 20, 50, 100, 200):
-        out.append(Setting(f"BS I={n}", "total: BS", _with(BASE, n, kind="bs", k=1,
-                                                           budget_total=budget), n))
-        out.append(Setting(f"DT I={n}", "total: DT", _with(BASE, n, kind="dt",
-                                                           budget_total=budget), n))
-        out.append(Setting(f"BS I={n}", "per round: BS", _with(BASE, n, kind="bs", k=None,
-                                                               budget_per_round=budget), n))
-        out.append(Setting(f"DT I={n}", "per round: DT", _with(BASE, n, kind="dt",
-                                                               budget_per_round=budget), n))
-    return out
+def _kind(data: SweepData, cell: int) -> str:
+    return str(data.cell_values(cell)["scheme.kind"])
 
 
-def loss_settings() -> list[Setting]:
-    """DT vs BS (K=1) vs D2D (r=200 m) as the per-transmission loss grows from 0 to 0.5."""
-    out = []
-    for loss in (0.0, 0.1, 0.2, 0.3, 0.4, 0.5):
-        ch = ChannelConfig(loss=loss)
-        out.append(Setting(f"DT loss={loss}", "DT", _with(BASE, 50, kind="dt", channel=ch), loss))
-        out.append(Setting(f"BS K=1 loss={loss}", "BS K=1",
-                           _with(BASE, 50, kind="bs", k=1, channel=ch), loss))
-        out.append(Setting(f"D2D r=200 m loss={loss}", "D2D r=200 m",
-                           _with(BASE, 50, kind="d2d", radius_m=200.0, channel=ch), loss))
-    return out
+def _curve(ax, data: SweepData, cell: int, x: np.ndarray | None, label: str,
+           style_: str = "-") -> None:
+    cur = data.curves[cell]
+    xs = cur["round"] if x is None else x
+    keep = xs > 0  # log axes start after round 0 / the first transmission
+    line = ax.plot(xs[keep], cur["mean_distance_m"][keep], style_, label=label)[0]
+    ax.fill_between(xs[keep], cur["mean_distance_m_p5"][keep], cur["mean_distance_m_p95"][keep],
+                    color=line.get_color(), alpha=0.12, lw=0)
 
 
-EXPERIMENTS: dict[str, tuple[Callable[[], list[Setting]], int]] = {
-    "d2d-vs-bs": (d2d_vs_bs_settings, 300),
-    "bs-vs-dt": (bs_vs_dt_settings, 50),
-    "loss": (loss_settings, 100),
+def plot_d2d_vs_bs(data: SweepData) -> list[Path]:
+    """Fig. d2d_vs_bs: (a) D2D by radius r, (b) BS by K; DT dashed in both; 5-95% bands."""
+    cells = [int(r["cell"]) for r in data.cells]
+    dt = [c for c in cells if _kind(data, c) == "dt"]
+    with style() as plt:
+        fig, axes = plt.subplots(2, 1, figsize=(COLUMN_IN, 4.6), sharex=True, sharey=True)
+        for ax, kind, title in ((axes[0], "d2d", "(a) D2D solution"),
+                                (axes[1], "bs", "(b) Classical cellular solution")):
+            for c in cells:
+                if _kind(data, c) == kind:
+                    v = data.cell_values(c)
+                    label = (f"r = {v['scheme.radius_m']:g} m" if kind == "d2d"
+                             else f"K = {v['scheme.k']}")
+                    _curve(ax, data, c, None, label)
+            for c in dt:
+                _curve(ax, data, c, None, "DT", "k--")
+            ax.set_yscale("log")
+            ax.set_title(title, loc="left")
+            ax.set_ylabel("mean distance to spill (m)")
+            ax.legend(ncol=2)
+        axes[1].set_xlabel("round (bands: 5-95% of runs)")
+        fig.tight_layout()
+        return save(fig, data.out, "d2d_vs_bs")
+
+
+def plot_bs_vs_dt(data: SweepData) -> list[Path]:
+    """Fig. comparison_bs_dt, per budget kind: (a) BS, (b) DT by swarm size I, vs the
+    transmissions used; 5-95% bands."""
+    files = []
+    cells = [int(r["cell"]) for r in data.cells]
+    for budget, stem in (("scheme.budget_total", "total"),
+                         ("scheme.budget_per_round", "per_round")):
+        chosen = [c for c in cells if data.cell_values(c).get(budget) is not None]
+        if not chosen:
+            continue
+        with style() as plt:
+            fig, axes = plt.subplots(2, 1, figsize=(COLUMN_IN, 4.6), sharex=True, sharey=True)
+            for ax, kind, title in ((axes[0], "bs", "(a) Classical cellular solution"),
+                                    (axes[1], "dt", "(b) Enhanced with massive twinning")):
+                for c in chosen:
+                    if _kind(data, c) == kind:
+                        n = data.cell_values(c)["agents.count"]
+                        _curve(ax, data, c, data.curves[c]["mean_cum_tx"], f"I = {n}")
+                ax.set_xscale("log")
+                ax.set_yscale("log")
+                ax.set_title(f"{title}, budget {stem.replace('_', ' ')}", loc="left")
+                ax.set_ylabel("mean distance to spill (m)")
+                ax.legend(ncol=2)
+            axes[1].set_xlabel("radio transmissions used (mean over runs)")
+            fig.tight_layout()
+            files += save(fig, data.out, f"comparison_bs_dt_{stem}")
+    return files
+
+
+def plot_loss(data: SweepData) -> list[Path]:
+    """Loss: median rounds and transmissions to the target vs loss, per scheme, 95% CIs."""
+    t = data.target
+    groups: dict[str, list[dict[str, str]]] = {}
+    for row in data.cells:
+        v = data.cell_values(int(row["cell"]))
+        kind = v["scheme.kind"]
+        label = {"dt": "DT", "bs": f"BS K={v['scheme.k']}",
+                 "d2d": f"D2D r={v['scheme.radius_m']:g} m"}[kind]
+        groups.setdefault(label, []).append(row)
+    frac = t.replace("pct", "%").replace("p", ".")
+    with style() as plt:
+        fig, axes = plt.subplots(2, 1, figsize=(COLUMN_IN, 4.2), sharex=True)
+        for label, rows in groups.items():
+            x = np.array([data.cell_values(int(r["cell"]))["scheme.channel.loss"] for r in rows])
+            order = np.argsort(x)
+            for ax, col in ((axes[0], f"rounds_to_{t}_median"), (axes[1], f"tx_to_{t}_median")):
+                y, lo, hi = (np.array([data.column(rows[j], c) for j in order])
+                             for c in (col, f"{col}_lo", f"{col}_hi"))
+                y, lo, hi = (np.where(np.isfinite(a), a, np.nan) for a in (y, lo, hi))
+                line = ax.plot(x[order], y, "o-", label=label)[0]
+                ax.fill_between(x[order], lo, hi, color=line.get_color(), alpha=0.15, lw=0)
+        axes[0].set_ylabel(f"median rounds to {frac}")
+        axes[1].set_ylabel(f"median transmissions to {frac}")
+        axes[1].set_yscale("log")
+        axes[1].set_xlabel("per-transmission loss probability")
+        axes[0].set_title("Lossy links, 50 agents (bands: 95% CI; missing = never)", loc="left")
+        axes[0].legend()
+        fig.tight_layout()
+        return save(fig, data.out, "loss")
+
+
+PLOTS: dict[str, Callable[[SweepData], list[Path]]] = {
+    "d2d-vs-bs": plot_d2d_vs_bs, "bs-vs-dt": plot_bs_vs_dt, "loss": plot_loss,
 }
-
-
-def run_experiment(name: str, out: Path, runs: int | None = None, seed: int = 0,
-                   progress: bool = True) -> dict:
-    """Run experiment `name` into folder `out`; return its summary."""
-    make, default_runs = EXPERIMENTS[name]
-    settings = make()
-    runs = default_runs if runs is None else runs
-    with atomic_dir(out) as tmp:
-        results = _run_all(settings, runs, seed, progress)
-        summary = _write_outputs(tmp, name, settings, results, runs, seed)
-        PLOTS[name](tmp, settings, results)
-    return summary
-
-
-def _run_all(settings: list[Setting], runs: int, seed: int, progress: bool) -> list[SimResult]:
-    total = sum(s.mission.rounds for s in settings)
-    results = []
-    with tqdm(total=total, unit="round", disable=not progress, desc="settings") as bar:
-        for s in settings:
-            bar.set_postfix_str(s.group + " " + s.label)
-            results.append(simulate(s.mission, runs=runs, seed=seed,
-                                    on_round=lambda _: bar.update()))
-    return results
-
-
-def setting_row(s: Setting, r: SimResult) -> list[object]:
-    """One summary row: final mean distance, within fraction, medians to the target."""
-    return [s.group, s.label, s.x, round(float(r.mean_m[-1].mean()), 3),
-            round(float(r.within[-1].mean()), 4), median_or_never(r.rounds_to_target),
-            median_or_never(r.tx_to_target), round(float((r.rounds_to_target >= 0).mean()), 4),
-            int(np.median(r.cum_tx[-1]))]
-
-
-SUMMARY_HEADER = ["group", "setting", "x", "final_mean_distance_m", "final_fraction_within",
-                  "median_rounds_to_90pct", "median_tx_to_90pct", "runs_reaching_90pct",
-                  "median_total_tx"]
-
-
-def _write_outputs(tmp: Path, name: str, settings: list[Setting], results: list[SimResult],
-                   runs: int, seed: int) -> dict:
-    rows = [setting_row(s, r) for s, r in zip(settings, results, strict=True)]
-    write_csv(tmp / "summary.csv", SUMMARY_HEADER, rows)
-    curve_rows = []
-    for s, r in zip(settings, results, strict=True):
-        cum = r.cum_tx.mean(axis=1)
-        for t in range(r.mean_m.shape[0]):
-            curve_rows.append([s.group, s.label, t, round(float(r.mean_m[t].mean()), 4),
-                               round(float(r.median_m[t].mean()), 4),
-                               round(float(r.within[t].mean()), 4), round(float(cum[t]), 1)])
-    write_csv(tmp / "curves.csv", ["group", "setting", "round", "mean_distance_m",
-                                   "median_distance_m", "fraction_within", "mean_cum_tx"],
-              curve_rows)
-    summary = {
-        "experiment": name, "runs": runs, "seed": seed,
-        "seeding": "run r uses SeedSequence(seed, spawn_key=(r, stream, shape)); runs 0..runs-1",
-        "settings": [{"group": s.group, "label": s.label,
-                      "scheme": dataclasses.asdict(s.mission.scheme),
-                      "agents": s.mission.agents.count, "rounds": s.mission.rounds,
-                      "pso": dataclasses.asdict(s.mission.pso)} for s in settings],
-        "results": [dict(zip(SUMMARY_HEADER, row, strict=True)) for row in rows],
-    }
-    write_json(tmp / "summary.json", summary)
-    return summary
-
-
-def _curve_panels(path: Path, settings, results, groups, x_of, xlabel, title, logx=False) -> None:
-    plt = pyplot()
-    fig, axes = plt.subplots(1, len(groups), figsize=(5.5 * len(groups), 4.2), sharey=True,
-                             sharex=True, squeeze=False)
-    for ax, group in zip(axes[0], groups, strict=True):
-        for s, r in zip(settings, results, strict=True):
-            if s.group in group:
-                style = "--" if s.group == "DT" and group != ("DT",) else "-"
-                x, y = x_of(r), r.mean_m.mean(axis=1)
-                keep = x > 0 if logx else slice(None)  # a log axis starts after round 0
-                ax.plot(x[keep], y[keep], style, label=s.label)
-        ax.set_title(" / ".join(group))
-        ax.set_xlabel(xlabel)
-        ax.set_yscale("log")
-        if logx:
-            ax.set_xscale("log")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
-    axes[0][0].set_ylabel("mean distance to spill (m)")
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def _plot_d2d_vs_bs(tmp: Path, settings, results) -> None:
-    def rounds(r):
-        return np.arange(r.mean_m.shape[0])
-    _curve_panels(tmp / "d2d_vs_bs.png", settings, results, [("D2D", "DT"), ("BS", "DT")],
-                  rounds, "round", "Convergence of Alg. 1 by networking scheme (50 agents)")
-
-
-def _plot_bs_vs_dt(tmp: Path, settings, results) -> None:
-    def tx(r):
-        return r.cum_tx.mean(axis=1)
-    for kind in ("total", "per round"):
-        _curve_panels(tmp / f"comparison_bs_dt_{kind.replace(' ', '_')}.png", settings, results,
-                      [(f"{kind}: BS",), (f"{kind}: DT",)], tx, "radio transmissions used",
-                      f"BS vs DT, budget 1000 transmissions ({kind})", logx=True)
-
-
-def _plot_loss(tmp: Path, settings, results) -> None:
-    plt = pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    for group in ("DT", "BS K=1", "D2D r=200 m"):
-        xs = [s.x for s in settings if s.group == group]
-        rs = [r for s, r in zip(settings, results, strict=True) if s.group == group]
-        rounds = [median_or_never(r.rounds_to_target) for r in rs]
-        txs = [median_or_never(r.tx_to_target) for r in rs]
-        axes[0].plot(xs, [np.nan if v is None else v for v in rounds], "o-", label=group)
-        axes[1].plot(xs, [np.nan if v is None else v for v in txs], "o-", label=group)
-    axes[0].set_ylabel("median rounds until 90% within 10 m")
-    axes[1].set_ylabel("median transmissions until 90% within 10 m")
-    axes[1].set_yscale("log")
-    for ax in axes:
-        ax.set_xlabel("per-transmission loss probability")
-        ax.grid(True, alpha=0.3)
-        ax.legend()
-    fig.suptitle("Lossy links: DT vs BS vs D2D (50 agents; missing point = never)")
-    fig.tight_layout()
-    fig.savefig(tmp / "loss.png", dpi=120)
-    plt.close(fig)
-
-
-PLOTS = {"d2d-vs-bs": _plot_d2d_vs_bs, "bs-vs-dt": _plot_bs_vs_dt, "loss": _plot_loss}

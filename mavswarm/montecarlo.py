@@ -34,6 +34,7 @@ class SimResult:
     rounds_to_target: np.ndarray
     tx_to_target: np.ndarray
     final_pos_m: np.ndarray
+    budget_stopped: np.ndarray | None = None  # (R,) True where budget_total ended the run
 
     @property
     def cum_tx(self) -> np.ndarray:
@@ -65,6 +66,7 @@ def simulate(
     tx = np.zeros((T + 1, runs), dtype=np.int64)
     spent = np.zeros(runs, dtype=np.int64)
     active = np.ones(runs, dtype=bool)
+    budget_stopped = np.zeros(runs, dtype=bool)
     _record(curves, 0, distance_metrics(d_true, radius))
     for t in range(1, T + 1):
         if mission.metrics.stop_at_fraction:
@@ -72,6 +74,7 @@ def simulate(
         out = swarm_round(state, pos, d_hat, present, mission.scheme, mission.pso, rng, spent,
                           active=active)
         state, pos = out.state, out.target_m
+        budget_stopped |= active & ~out.executed
         active &= out.executed
         d_true = true_distance_m(pos, spill)
         d_hat = add_noise(d_true, sigma, rng)
@@ -84,7 +87,7 @@ def simulate(
     cum = np.cumsum(tx, axis=0)
     tx_reach = np.where(reach >= 0, cum[np.maximum(reach, 0), np.arange(runs)], -1)
     return SimResult(seed, ids, curves["mean_m"], curves["median_m"], curves["within"], tx,
-                     reach, tx_reach, pos)
+                     reach, tx_reach, pos, budget_stopped)
 
 
 def _record(curves: dict[str, np.ndarray], t: int, m: dict[str, np.ndarray]) -> None:

@@ -1,0 +1,60 @@
+"""`mavswarm sweep` and the Dask flags it shares with `mavswarm experiment`."""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+_ADDRESS = re.compile(r"^(tcp|tls|inproc|ucx)://[^\s/]+(:\d{1,5})?/?$")
+
+
+def scheduler_address(text: str) -> str:
+    """Check a Dask scheduler address such as tcp://127.0.0.1:8786."""
+    if not _ADDRESS.match(text):
+        raise argparse.ArgumentTypeError(
+            f"--scheduler must look like tcp://HOST:PORT, got {text!r}")
+    return text
+
+
+def add_dask_arguments(p: argparse.ArgumentParser, count: Callable[[str], int]) -> None:
+    """--scheduler and --workers."""
+    p.add_argument("--scheduler", type=scheduler_address, metavar="ADDRESS",
+                   help="run on an existing Dask cluster (tcp://HOST:PORT); default: a "
+                        "LocalCluster with one worker process per core")
+    p.add_argument("--workers", type=count, metavar="N",
+                   help="LocalCluster worker processes (default: one per core); with "
+                        "--scheduler, wait until N workers are connected")
+
+
+def add_sweep_parser(sub: argparse._SubParsersAction, count: Callable[[str], int]) -> None:
+    """The `sweep` subcommand."""
+    p = sub.add_parser("sweep", help="a grid of missions x Monte-Carlo runs on Dask "
+                                     "(resumable; CIs, curves, plots)")
+    p.add_argument("sweep", type=Path, metavar="SWEEP.yaml")
+    p.add_argument("--out", type=Path, help="output folder (run again into it to resume)")
+    add_dask_arguments(p, count)
+    p.add_argument("--runs", type=count, help="Monte-Carlo runs per cell (overrides the file)")
+
+
+def run_sweep_command(args: argparse.Namespace) -> int:
+    """Run `mavswarm sweep`; exit code 0, 2 (bad input), 130 / 143 (interrupted)."""
+    from mavswarm.sweeps.engine import SweepInterrupted, sweep
+    from mavswarm.sweeps.spec import load_sweep
+
+    sw = load_sweep(args.sweep, runs=args.runs)  # validates every cell before anything runs
+    return report_run(lambda: sweep(sw, args.out, scheduler=args.scheduler, workers=args.workers,
+                              progress=not args.quiet), SweepInterrupted)
+
+
+def report_run(call: Callable[[], object], interrupted: type[Exception]) -> int:
+    try:
+        res = call()
+    except interrupted as exc:
+        print(f"mavswarm: {exc}", file=sys.stderr)
+        return exc.code  # type: ignore[attr-defined]
+    print(f"wrote {res.out}: {len(res.cells)} cells, {res.computed_runs} runs computed, "  # type: ignore[attr-defined]
+          f"{res.reused_runs} reused")  # type: ignore[attr-defined]
+    return 0

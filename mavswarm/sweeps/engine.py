@@ -1,0 +1,237 @@
+"""Run a sweep on dask.distributed: units stream back with `as_completed` and go to disk at once.
+
+Without a client or scheduler address a `LocalCluster` with one single-threaded worker process
+per core is started (and closed afterwards). SIGINT / SIGTERM stop scheduling: in-flight units
+are cancelled, every finished unit stays on disk, and `SweepInterrupted` carries the exit code
+(130 / 143).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import signal
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from mavswarm.sweeps.spec import Sweep, SweepError, load_sweep, parse_sweep
+from mavswarm.sweeps.store import Folder
+from mavswarm.sweeps.tables import collect, write_cells, write_curves, write_runs
+from mavswarm.sweeps.units import Unit, compute_unit, plan_units, runs_per_unit, write_unit
+
+_SIGNALS = {signal.SIGINT: 130, signal.SIGTERM: 143}
+
+
+class SweepInterrupted(Exception):  # noqa: N818 (it is a stop, not an error)
+    """SIGINT / SIGTERM arrived: finished units are kept; `code` is 130 or 143."""
+
+    def __init__(self, code: int, done: int, total: int) -> None:
+        super().__init__(f"interrupted: {done} of {total} runs on disk; run the same sweep "
+                         "into the same folder to resume")
+        self.code = code
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """A finished sweep: its folder, the cells table rows and what this call computed."""
+
+    out: Path
+    sweep: Sweep
+    cells: list[dict[str, Any]]
+    computed_runs: int
+    reused_runs: int
+    units: int
+    wall_s: float
+
+
+def sweep(
+    spec: str | Path | Sweep | dict,
+    out: str | Path | None = None,
+    *,
+    client: Any = None,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    runs: int | None = None,
+    progress: bool = True,
+    plots: bool = True,
+    on_unit: Callable[[Unit], None] | None = None,
+) -> SweepResult:
+    """Run (or resume) a sweep into folder `out` and write its tables and plots.
+
+    spec: a sweep file path, a parsed `Sweep`, or the mapping a sweep file holds.
+    client: a `dask.distributed.Client` to run on (left open); else `scheduler` (an address,
+    e.g. tcp://127.0.0.1:8786) is connected to, else a LocalCluster of `workers` processes
+    (default: one per core) is started. runs overrides the sweep's runs per cell.
+    """
+    sw = _as_sweep(spec, runs)
+    if out is None:
+        from mavswarm.report import default_out
+
+        out = default_out("sweep")
+    folder = Folder(Path(out), sw)
+    t0 = time.perf_counter()
+    resuming = folder.open()
+    try:
+        units = folder.load_units()
+        done = {c.index: set() for c in sw.cells}
+        for u in units:
+            done[u["cell"]].update(int(r) for r in u["run"])
+        todo = [u for c in sw.cells
+                for u in plan_units(c.index, sw.unit_runs or runs_per_unit(c.mission), sw.runs,
+                                    done[c.index])]
+        total = len(sw.cells) * sw.runs
+        need = sum(u.count for u in todo)
+        if progress:
+            verb = "resuming" if resuming else "sweep"
+            print(f"{verb} {sw.name}: {len(sw.cells)} cells x {sw.runs} runs; {need} runs in "
+                  f"{len(todo)} units to compute, {total - need} on disk -> {folder.out}",
+                  flush=True)
+        if todo:
+            stop: list[int] = []
+            try:
+                with _signals(stop), _client(client, scheduler, workers) as cl:
+                    units += _run(cl, sw, folder, todo, total - need, total, progress,
+                                  on_unit, stop)
+            except SweepInterrupted:
+                folder.write_meta({"status": "interrupted"})
+                raise
+        runs_ = collect(sw, units)
+        write_runs(folder.out, sw, runs_)
+        rows = write_cells(folder.out, sw, runs_)
+        write_curves(folder.out, sw, runs_)
+        wall = time.perf_counter() - t0
+        folder.write_meta({"status": "complete", "timing": {
+            "wall_s": round(wall, 3), "computed_runs": need, "reused_runs": total - need,
+            "units_computed": len(todo)}})
+        if plots:
+            from mavswarm.sweeps.plots import plot_sweep
+
+            plot_sweep(folder.out)
+    finally:
+        folder.close()
+    from mavswarm.sweeps.tables import cell_header
+
+    header = cell_header(sw)
+    cells = [dict(zip(header, r, strict=True)) for r in rows]
+    return SweepResult(folder.out, sw, cells, need, total - need, len(todo), wall)
+
+
+def _as_sweep(spec: str | Path | Sweep | dict, runs: int | None) -> Sweep:
+    if isinstance(spec, Sweep):
+        if runs is None:
+            return spec
+        from dataclasses import replace
+
+        return replace(spec, runs=runs)
+    if isinstance(spec, dict):
+        return parse_sweep(spec, runs=runs)
+    return load_sweep(spec, runs=runs)
+
+
+@contextlib.contextmanager
+def _client(client: Any, scheduler: str | None, workers: int | None) -> Iterator[Any]:
+    from distributed import Client, LocalCluster
+
+    if client is not None:
+        yield client
+        return
+    if scheduler is not None:
+        try:
+            cl = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
+            raise SweepError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+        try:
+            if workers:
+                cl.wait_for_workers(workers, timeout=60)
+            yield cl
+        finally:
+            cl.close()
+        return
+    n = workers or len(os.sched_getaffinity(0))
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None, silence_logs=logging.ERROR) as cluster, \
+            Client(cluster) as cl:
+        yield cl
+
+
+def _run(cl: Any, sw: Sweep, folder: Folder, todo: list[Unit], done: int, total: int,
+         progress: bool, on_unit: Callable[[Unit], None] | None, stop: list[int]) -> list[dict]:
+    """Submit units (a bounded window in flight), write each as it completes."""
+    from distributed import as_completed
+
+    token = uuid.uuid4().hex[:8]
+    missions = {c.index: c.mission for c in sw.cells}
+    queue = iter(todo)
+    pending: dict[Any, Unit] = {}
+    ac = as_completed()
+
+    def submit() -> bool:
+        u = next(queue, None)
+        if u is None:
+            return False
+        m = missions[u.cell]
+        f = cl.submit(compute_unit, m, m.seed, u.start, u.count, pure=False,
+                      key=f"mavswarm-unit-{u.name}-{token}")
+        pending[f] = u
+        ac.add(f)
+        return True
+
+    def window() -> int:
+        return max(4, 2 * sum(cl.nthreads().values()))
+
+    results = []
+    if stop:
+        raise SweepInterrupted(stop[0], done, total)
+    with tqdm(total=total, initial=done, unit="run", disable=not progress,
+                              desc=sw.name, smoothing=0.05) as bar:
+        while len(pending) < window() and submit():
+            pass
+        while pending and not stop:
+            batch = ac.next_batch(block=False)
+            if not batch:
+                time.sleep(0.05)
+                continue
+            for f in batch:
+                u = pending.pop(f)
+                data = f.result()
+                f.release()
+                write_unit(folder.units_dir, u, folder.fingerprint, data)
+                data["cell"] = u.cell
+                results.append(data)
+                done += u.count
+                bar.update(u.count)
+                if on_unit is not None:
+                    on_unit(u)
+            while not stop and len(pending) < window() and submit():
+                pass
+        if stop:
+            cl.cancel(list(pending))
+            raise SweepInterrupted(stop[0], done, total)
+    return results
+
+
+@contextlib.contextmanager
+def _signals(stop: list[int]) -> Iterator[None]:
+    """SIGINT/SIGTERM append their exit code to `stop` instead of killing the process."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, _frame: object) -> None:
+        stop.append(_SIGNALS[signum])
+
+    old = {s: signal.signal(s, handler) for s in _SIGNALS}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
