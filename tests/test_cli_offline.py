@@ -28,16 +28,24 @@ def test_simulate_writes_run_folder(tmp_path):
     assert (out / "convergence.png").read_bytes()[:4] == b"\x89PNG"
 
 
+FIGURES = {"d2d-vs-bs": ["d2d_vs_bs"], "loss": ["loss"],
+           "bs-vs-dt": ["comparison_bs_dt_total", "comparison_bs_dt_per_round"]}
+
+
 @pytest.mark.parametrize("name", ["d2d-vs-bs", "bs-vs-dt", "loss"])
-def test_experiment_quick_look(tmp_path, name):
+def test_experiment_quick_look(tmp_path, name, dask_cluster):
     out = tmp_path / name
-    r = mavswarm("experiment", name, "--runs", "2", "--out", str(out), "--quiet")
+    r = mavswarm("experiment", name, "--runs", "2", "--out", str(out), "--quiet",
+                 "--scheduler", dask_cluster.address)
     assert r.returncode == 0, r.stderr
-    rows = list(csv.DictReader((out / "summary.csv").open()))
-    assert len(rows) >= 11
-    assert json.loads((out / "summary.json").read_text())["runs"] == 2
-    pngs = list(out.glob("*.png"))
-    assert pngs and all(p.read_bytes()[:4] == b"\x89PNG" for p in pngs)
+    cells = list(csv.DictReader((out / "cells.csv").open()))
+    assert len(cells) >= 11 and all(c["n"] == "2" for c in cells)
+    assert len(list(csv.DictReader((out / "runs.csv").open()))) == 2 * len(cells)
+    meta = json.loads((out / "sweep.json").read_text())
+    assert meta["runs"] == 2 and meta["seed"] == 0 and meta["status"] == "complete"
+    for stem in FIGURES[name]:
+        assert (out / f"{stem}.png").read_bytes()[:4] == b"\x89PNG"
+        assert (out / f"{stem}.pdf").read_bytes()[:4] == b"%PDF"
     assert (out / "curves.csv").stat().st_size > 1000
 
 

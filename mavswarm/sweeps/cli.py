@@ -37,6 +37,8 @@ def add_sweep_parser(sub: argparse._SubParsersAction, count: Callable[[str], int
     p.add_argument("--out", type=Path, help="output folder (run again into it to resume)")
     add_dask_arguments(p, count)
     p.add_argument("--runs", type=count, help="Monte-Carlo runs per cell (overrides the file)")
+    p.add_argument("--no-plots", action="store_true", help="tables only (redraw later from "
+                   "the CSV files)")
 
 
 def run_sweep_command(args: argparse.Namespace) -> int:
@@ -46,7 +48,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
 
     sw = load_sweep(args.sweep, runs=args.runs)  # validates every cell before anything runs
     return report_run(lambda: sweep(sw, args.out, scheduler=args.scheduler, workers=args.workers,
-                              progress=not args.quiet), SweepInterrupted)
+                              progress=not args.quiet, plots=not args.no_plots), SweepInterrupted)
 
 
 def report_run(call: Callable[[], object], interrupted: type[Exception]) -> int:
