@@ -184,38 +184,67 @@ def _run(cl: Any, sw: Sweep, folder: Folder, todo: list[Unit], done: int, total:
         ac.add(f)
         return True
 
-    def window() -> int:
-        return max(4, 2 * sum(cl.nthreads().values()))
+    def window() -> int:  # enough queued that no worker idles while this loop writes
+        return max(8, 3 * sum(cl.nthreads().values()))
 
-    results = []
+    def finish(f: Any) -> None:
+        nonlocal done
+        u = pending.pop(f)
+        data = f.result()
+        f.release()
+        write_unit(folder.units_dir, u, folder.fingerprint, data)
+        data["cell"] = u.cell
+        results.append(data)
+        done += u.count
+        bar.update(u.count)
+        if on_unit is not None:
+            on_unit(u)
+
+    results: list[dict] = []
     if stop:
         raise SweepInterrupted(stop[0], done, total)
-    with tqdm(total=total, initial=done, unit="run", disable=not progress,
-                              desc=sw.name, smoothing=0.05) as bar:
-        while len(pending) < window() and submit():
+    with tqdm(total=total, initial=done, unit="run", disable=not progress, desc=sw.name,
+              smoothing=0.05) as bar:
+        w = window()
+        while len(pending) < w and submit():
             pass
         while pending and not stop:
-            batch = ac.next_batch(block=False)
-            if not batch:
-                time.sleep(0.05)
-                continue
+            try:
+                with _wakeable(stop):
+                    batch = ac.next_batch(block=True)
+            except _Wake:
+                break
             for f in batch:
-                u = pending.pop(f)
-                data = f.result()
-                f.release()
-                write_unit(folder.units_dir, u, folder.fingerprint, data)
-                data["cell"] = u.cell
-                results.append(data)
-                done += u.count
-                bar.update(u.count)
-                if on_unit is not None:
-                    on_unit(u)
-            while not stop and len(pending) < window() and submit():
+                finish(f)
+            w = window() if len(results) % 16 == 0 else w  # workers may join or leave
+            while not stop and len(pending) < w and submit():
                 pass
         if stop:
+            for f in ac.next_batch(block=False):  # finished while the signal arrived: keep
+                if f in pending and f.status == "finished":
+                    finish(f)
             cl.cancel(list(pending))
             raise SweepInterrupted(stop[0], done, total)
     return results
+
+
+class _Wake(Exception):  # noqa: N818
+    """Raised by the signal handler to leave a blocking wait for results."""
+
+
+_waiting: list[bool] = [False]
+
+
+@contextlib.contextmanager
+def _wakeable(stop: list[int]) -> Iterator[None]:
+    """Within this block a SIGINT/SIGTERM raises _Wake (outside it only sets `stop`)."""
+    if stop:
+        raise _Wake
+    _waiting[0] = True
+    try:
+        yield
+    finally:
+        _waiting[0] = False
 
 
 @contextlib.contextmanager
@@ -229,6 +258,9 @@ def _signals(stop: list[int]) -> Iterator[None]:
 
     def handler(signum: int, _frame: object) -> None:
         stop.append(_SIGNALS[signum])
+        if _waiting[0]:
+            _waiting[0] = False
+            raise _Wake
 
     old = {s: signal.signal(s, handler) for s in _SIGNALS}
     try:

@@ -17,14 +17,16 @@ import numpy as np
 from mavswarm.mission import Mission
 from mavswarm.montecarlo import simulate
 
-UNIT_SECONDS = 3.0
+UNIT_SECONDS = 4.0
 MAX_UNIT_RUNS = 1000
 # Cost model, seconds on one core of the development machine (numpy engine): a fixed cost
-# per round of a batch, plus a cost per (run, agent, round), larger where the scheme's
-# exchange scales with the swarm (d2d radius search, bs with k = all others).
+# per round of a batch (higher for d2d's radius search), plus a cost per (run, agent, round),
+# larger where the scheme's exchange scales with the swarm (d2d, bs with k = all others).
 _ROUND_S = 1.5e-3
+_D2D_ROUND_S = 3.0e-3
 _AGENT_ROUND_S = 1.0e-6
 _PAIR_ROUND_S = 0.08e-6
+_MAX_FIXED_SHARE = 0.1  # a unit is at least this vectorised: fixed cost <= 10% of it
 
 SCALARS = ("rounds_to_target", "tx_to_target", "final_mean_distance_m",
            "final_fraction_within", "total_tx", "budget_stopped")
@@ -55,10 +57,13 @@ def run_seconds(m: Mission) -> float:
 
 
 def runs_per_unit(m: Mission, unit_seconds: float = UNIT_SECONDS) -> int:
-    """Runs per unit so that a unit takes about `unit_seconds` (at least one run)."""
-    budget = unit_seconds - m.rounds * _ROUND_S
+    """Runs per unit: about `unit_seconds` of work, and enough runs that the per-round fixed
+    cost of a batch stays under 10% of the unit (so chunking costs little vectorisation)."""
+    fixed = m.rounds * (_D2D_ROUND_S if m.scheme.kind == "d2d" else _ROUND_S)
     per_run = run_seconds(m)
-    return int(max(1, min(MAX_UNIT_RUNS, budget // per_run if budget > 0 else 1)))
+    by_time = (unit_seconds - fixed) / per_run
+    by_share = fixed * (1 - _MAX_FIXED_SHARE) / _MAX_FIXED_SHARE / per_run
+    return int(max(1, min(MAX_UNIT_RUNS, max(by_time, by_share))))
 
 
 def plan_units(cell: int, chunk: int, runs: int, done: set[int]) -> list[Unit]:
@@ -103,8 +108,6 @@ def write_unit(folder: Path, unit: Unit, fingerprint: str, data: dict[str, np.nd
     try:
         with os.fdopen(fd, "wb") as f:
             np.savez(f, cell=np.int64(unit.cell), fingerprint=np.str_(fingerprint), **data)
-            f.flush()
-            os.fsync(f.fileno())
         path = folder / f"{unit.name}.npz"
         os.replace(tmp, path)
     except BaseException:
