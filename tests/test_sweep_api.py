@@ -20,4 +20,6 @@ def test_api_example_runs(tmp_path):
     lines = r.stdout.splitlines()
     assert lines[0].startswith("DT, 50 agents: mean distance after 60 rounds:")
     assert sum(line.startswith(("dt ", "bs ")) for line in lines) == 4
-    assert "'cells.csv'" in lines[-1] and "'runs.csv'" in lines[-1] and "curves.png" in lines[-1]
+    for name in ("cells.csv", "runs.csv", "curves.csv", "curves.png", "by_agents_count.png",
+                 "by_scheme_kind.png"):
+        assert f"'{name}'" in lines[-1], lines[-1]

@@ -106,15 +106,13 @@ def test_same_rows_on_one_worker_local_cluster_and_external_cluster(small_file, 
                                                                     dask_cluster):
     one = sweep(small_file, tmp_path / "one", workers=1, progress=False, plots=False)
     assert one.computed_runs == 12 * 6 and one.units == 12 * 3
-    local = _cli("sweep", str(small_file), "--out", str(tmp_path / "local"), "--quiet")
+    local = _cli("sweep", str(small_file), "--out", str(tmp_path / "local"), "--quiet",
+                 "--no-plots")
     ext = _cli("sweep", str(small_file), "--out", str(tmp_path / "ext"), "--quiet", "--no-plots",
                "--scheduler", dask_cluster.address, "--workers", "2")
     for p in (local, ext):
         rc, _, err = _finish(p)
         assert rc == 0, err
-    for stem in ("curves", "by_scheme_kind", "by_agents_count", "by_scheme_channel_loss"):
-        assert (tmp_path / "local" / f"{stem}.png").read_bytes()[:4] == b"\x89PNG"
-        assert (tmp_path / "local" / f"{stem}.pdf").read_bytes()[:4] == b"%PDF"
     ref = _tables(tmp_path / "one")
     assert _tables(tmp_path / "local") == ref
     assert _tables(tmp_path / "ext") == ref

@@ -156,7 +156,8 @@ def _client(client: Any, scheduler: str | None, workers: int | None) -> Iterator
         return
     n = workers or len(os.sched_getaffinity(0))
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None, scheduler_kwargs={"dashboard": False},
+                      dashboard_address=":0", scheduler_kwargs={"dashboard": False},
+                      preload=["mavswarm.sweeps.worker_setup"],
                       silence_logs=logging.ERROR) as cluster, \
             Client(cluster) as cl:
         yield cl
