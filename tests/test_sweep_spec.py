@@ -68,6 +68,7 @@ BAD = {
     "empty grid axis": ("grid: {agents.count: []}", ["grid.agents.count", "non-empty"]),
     "unknown sweep key": ("gird: {agents.count: [1]}", ["gird", "unknown sweep key"]),
     "negative runs": ("runs: -4", ["runs", "-4"]),
+    "huge runs": ("runs: 1000000000000", ["runs", "1000000000000"]),
     "bad base path": ("mission: nope.yaml", ["mission", "nope.yaml"]),
     "not yaml": ("grid: [unclosed", ["not valid YAML"]),
     "huge grid": ("grid: {agents.count: " + str(list(range(1, 400))) + ", pso.c1: "
@@ -109,6 +110,7 @@ def test_unreachable_scheduler_exits_2_naming_the_address(tmp_path, capsys):
     assert main(["sweep", str(path), "--out", str(tmp_path / "o"), "--scheduler", addr,
                  "--quiet"]) == 2
     assert addr in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
 
 
 def test_units_cover_exactly_the_missing_runs_on_a_fixed_grid():
@@ -117,6 +119,9 @@ def test_units_cover_exactly_the_missing_runs_on_a_fixed_grid():
     assert [(u.start, u.count) for u in units] == [(3, 1), (4, 1), (6, 2), (8, 1)]
     covered = [r for u in units for r in range(u.start, u.start + u.count)]
     assert sorted(covered + sorted(done)) == list(range(10))
+    assert [(u.start, u.count) for u in plan_units(0, 4, 10, set())] == [(0, 4), (4, 4), (8, 2)]
+    assert plan_units(0, 4, 10, set(range(12))) == []
+    assert [(u.start, u.count) for u in plan_units(0, 100, 10 ** 6, set())][-1] == (999900, 100)
     sw = parse_sweep({"grid": {"agents.count": [20, 2000]}, "set": {"rounds": 300}})
     small, big = (runs_per_unit(c.mission) for c in sw.cells)
     assert small > 20 * big >= 1  # a 2000-agent run is cut into far smaller units

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import shutil
 import signal
 import time
 import uuid
@@ -77,6 +78,7 @@ def sweep(
         out = default_out("sweep")
     folder = Folder(Path(out), sw)
     t0 = time.perf_counter()
+    fresh = not Path(out).exists()
     resuming = folder.open()
     try:
         units = folder.load_units()
@@ -101,6 +103,11 @@ def sweep(
                                   on_unit, stop)
             except SweepInterrupted:
                 folder.write_meta({"status": "interrupted"})
+                raise
+            except SweepError:  # e.g. no scheduler there: a new folder is not left behind
+                if fresh and not any(folder.units_dir.glob("*.npz")):
+                    folder.close()
+                    shutil.rmtree(folder.out, ignore_errors=True)
                 raise
         runs_ = collect(sw, units)
         write_runs(folder.out, sw, runs_)

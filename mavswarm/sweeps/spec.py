@@ -29,6 +29,7 @@ from mavswarm.mission import Mission, MissionError, parse_mission
 TOP_KEYS = ("name", "mission", "runs", "seed", "set", "grid", "cases", "unit_runs", "plots")
 LAYOUTS = ("sweep", "d2d-vs-bs", "bs-vs-dt", "loss")  # figure layouts (mavswarm.experiments)
 MAX_CELLS = 100_000
+MAX_RUNS = 1_000_000  # per cell
 _SWEEP_LEVEL = ("runs",)  # mission keys a sweep sets at its top level only
 
 
@@ -118,7 +119,9 @@ def parse_sweep(data: object, base_dir: Path | None = None, runs: int | None = N
     if unknown:
         raise SweepError(f"{unknown[0]}: unknown sweep key (allowed: {', '.join(TOP_KEYS)})")
     base = _base_mapping(data.get("mission"), base_dir or Path("."))
-    n_runs = _count(data.get("runs", 100), "runs", minimum=1) if runs is None else runs
+    n_runs = _count(data.get("runs", 100) if runs is None else runs, "runs", minimum=1)
+    if n_runs > MAX_RUNS:
+        raise SweepError(f"runs: at most {MAX_RUNS} per cell, got {n_runs}")
     seed = _count(data.get("seed", base.get("seed", 0)), "seed", minimum=0)
     unit_runs = data.get("unit_runs")
     if unit_runs is not None:

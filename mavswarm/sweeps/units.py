@@ -7,6 +7,7 @@ per-run rows. Chunks are sized by a cost model to take a few seconds on one core
 
 from __future__ import annotations
 
+import bisect
 import os
 import tempfile
 from dataclasses import dataclass
@@ -68,17 +69,19 @@ def runs_per_unit(m: Mission, unit_seconds: float = UNIT_SECONDS) -> int:
 
 def plan_units(cell: int, chunk: int, runs: int, done: set[int]) -> list[Unit]:
     """Units covering the runs 0..runs-1 of `cell` not in `done`, on the fixed chunk grid."""
+    finished = sorted(r for r in done if 0 <= r < runs)
     out = []
     for lo in range(0, runs, chunk):
         hi = min(lo + chunk, runs)
-        start = None
-        for r in range(lo, hi + 1):
-            missing = r < hi and r not in done
-            if missing and start is None:
-                start = r
-            elif not missing and start is not None:
-                out.append(Unit(cell, start, r - start))
-                start = None
+        i = bisect.bisect_left(finished, lo)
+        start = lo
+        while i < len(finished) and finished[i] < hi:  # split around finished runs
+            if finished[i] > start:
+                out.append(Unit(cell, start, finished[i] - start))
+            start = finished[i] + 1
+            i += 1
+        if start < hi:
+            out.append(Unit(cell, start, hi - start))
     return out
 
 
