@@ -163,11 +163,15 @@ def _cell(index: int, base: dict, over: dict[str, Any], case: int | None) -> Cel
     mapping = copy.deepcopy(base)
     for key, value in over.items():
         _set(mapping, key, value, where)
+    return Cell(index, tuple(over.items()), _validate(mapping, f"{where} [{label}]"))
+
+
+def _validate(mapping: dict, where: str) -> Mission:
+    """The one call into the mission loader: a mission mapping -> Mission, or SweepError."""
     try:
-        mission = parse_mission(mapping)
+        return parse_mission(mapping)
     except MissionError as exc:
-        raise SweepError(f"{where} [{label}]: {exc}") from None
-    return Cell(index, tuple(over.items()), mission)
+        raise SweepError(f"{where}: {exc}") from None
 
 
 def _base_mapping(value: object, base_dir: Path) -> dict:
@@ -188,7 +192,7 @@ def _base_mapping(value: object, base_dir: Path) -> dict:
         return {}
     if not isinstance(data, dict):
         raise SweepError(f"mission: {p} is not a mapping, got {_short(data)}")
-    parse_mission(copy.deepcopy(data))  # the base alone must be a valid mission
+    _validate(copy.deepcopy(data), f"mission: {p}")  # the base alone must be valid too
     return data
 
 
