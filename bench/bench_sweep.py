@@ -64,13 +64,14 @@ def main() -> None:
     print(f"36-cell sweep: {len(sw.cells)} cells x {sw.runs} runs x {args.rounds} rounds; "
           f"{args.workers} workers; load average {_load()} at start")
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     seq = {}
     for c in sw.cells:
         res = simulate(c.mission, runs=sw.runs, seed=c.mission.seed)
         seq[c.index] = res.mean_m[-1]
-    t_seq = time.perf_counter() - t0
-    print(f"  sequential, one process, one batch per cell: {t_seq:8.1f} s  (load {_load()})")
+    t_seq, cpu_seq = time.perf_counter() - t0, time.process_time() - c0
+    print(f"  sequential, one process, one batch per cell: {t_seq:8.1f} s  (CPU {cpu_seq:.1f} s; "
+          f"load {_load()})")
 
     t0 = time.perf_counter()
     with LocalCluster(n_workers=args.workers, threads_per_worker=1, host="127.0.0.1",
@@ -82,9 +83,11 @@ def main() -> None:
             from distributed import get_task_stream
 
             with get_task_stream(client) as ts:
-                t1 = time.perf_counter()
+                cpu0 = client.run(time.process_time)
+                t1, c1 = time.perf_counter(), time.process_time()
                 r = sweep(sw, Path(tmp) / "s", client=client, progress=False, plots=False)
-                t_sw = time.perf_counter() - t1
+                t_sw, cpu_client = time.perf_counter() - t1, time.process_time() - c1
+                cpu_w = {w: t - cpu0[w] for w, t in client.run(time.process_time).items()}
             busy, n_units, _ = _busy_s(ts.data)
             _check_same(Path(tmp) / "s", seq)
         print(f"  LocalCluster ({args.workers} workers), {r.units} units:      {t_sw:8.1f} s  "
@@ -93,6 +96,12 @@ def main() -> None:
               f"(with cluster start: {t_seq / (t_sw + t_start):.2f} x)")
         print(f"  worker compute in units: {busy:.1f} s over {n_units} units; workers busy "
               f"{busy / (t_sw * args.workers):.0%} of the sweep's wall time")
+        worst = max(cpu_w.values())
+        print(f"  CPU: workers {' + '.join(f'{v:.1f}' for v in cpu_w.values())} s, client "
+              f"{cpu_client:.1f} s vs sequential {cpu_seq:.1f} s: the sweep spends "
+              f"{sum(cpu_w.values()) / cpu_seq:.2f}x the CPU; on {args.workers} idle cores it "
+              f"would take ~{max(worst, cpu_client):.1f} s: speed-up ~"
+              f"{cpu_seq / max(worst, cpu_client):.2f} x")
 
         tiny = parse_sweep({"name": "tiny", "mission": {"rounds": 1, "agents": {"count": 2}},
                             "runs": args.tiny_units, "unit_runs": 1, "seed": 0})
