@@ -75,7 +75,7 @@ def main() -> None:
 
     t0 = time.perf_counter()
     with LocalCluster(n_workers=args.workers, threads_per_worker=1, host="127.0.0.1",
-                      dashboard_address=None, scheduler_kwargs={"dashboard": False},
+                      dashboard_address=":0", scheduler_kwargs={"dashboard": False},
                       silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
         client.run(lambda: __import__("mavswarm.sweeps.units"))  # warm the workers' imports
         t_start = time.perf_counter() - t0
