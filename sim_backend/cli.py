@@ -15,10 +15,12 @@ import argparse
 import signal
 import sys
 import time
+from typing import TYPE_CHECKING
 
-from sim_backend.config import FleetConfig
-from sim_backend.control import ControlServer
-from sim_backend.fleet import Fleet
+if TYPE_CHECKING:  # imported when used: `mavswarm --help` and mission errors stay fast
+    from sim_backend.config import FleetConfig
+    from sim_backend.control import ControlServer
+    from sim_backend.fleet import Fleet
 
 EPILOG = """control socket (--control-port C, UDP on 127.0.0.1, one command per datagram):
   kill I | revive I | cut I SECONDS | drop I P | sensor I fail|ok | state I | counters I | ping
@@ -26,26 +28,46 @@ EPILOG = """control socket (--control-port C, UDP on 127.0.0.1, one command per 
 """
 
 
-def _floats(n: int, what: str):
+def _floats(n: int, what: str, limits: tuple[float, ...]):
+    """n comma-separated finite floats, |value i| <= limits[i]."""
     def parse(text: str) -> tuple[float, ...]:
         try:
             values = tuple(float(x) for x in text.split(","))
         except ValueError:
             values = ()
-        if len(values) != n or not all(abs(v) < float("inf") for v in values):
-            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        if len(values) != n or not all(abs(v) <= lim for v, lim in zip(values, limits,
+                                                                        strict=True)):
+            bounds = ", ".join(f"|{w}| <= {lim:g}" for w, lim in zip(what.split(","), limits,
+                                                                     strict=True))
+            raise argparse.ArgumentTypeError(f"expected {what} ({bounds}), got {text[:60]!r}")
         return values
     return parse
 
 
-def _positive(kind: type):
+def _positive(kind: type, hi: float):
+    """A number in (0, hi] of type `kind` (NaN and infinities refused)."""
     def parse(text: str):
         try:
             v = kind(text)
-        except ValueError:
+        except (ValueError, OverflowError):
             v = None
-        if v is None or not v > 0 or v != v or v == float("inf"):
-            raise argparse.ArgumentTypeError(f"expected a positive {kind.__name__}, got {text!r}")
+        if v is None or not 0 < v <= hi:
+            raise argparse.ArgumentTypeError(f"expected a positive {kind.__name__} up to {hi:g}, "
+                                             f"got {text[:40]!r}")
+        return v
+    return parse
+
+
+def _nonneg(hi: float):
+    """A float in [0, hi] (NaN and infinities refused)."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            v = float("nan")
+        if not 0 <= v <= hi:
+            raise argparse.ArgumentTypeError(f"expected a number in [0, {hi:g}], got "
+                                             f"{text[:40]!r}")
         return v
     return parse
 
@@ -60,14 +82,45 @@ def _port(text: str) -> int:
     return v
 
 
-def _key(text: str) -> bytes:
+def _seed(text: str) -> int:
     try:
-        key = bytes.fromhex(text)
+        v = int(text)
     except ValueError:
-        key = b""
-    if len(key) != 32:
-        raise argparse.ArgumentTypeError(f"expected 64 hex digits (32 bytes), got {text!r}")
-    return key
+        v = -1
+    if not 0 <= v < 2**63:
+        raise argparse.ArgumentTypeError(f"expected an integer in [0, 2^63), got {text[:40]!r}")
+    return v
+
+
+def _ipv4(text: str) -> str:
+    """An IPv4 address literal or localhost: no name is looked up (no DNS traffic)."""
+    import ipaddress
+
+    if text == "localhost":
+        return "127.0.0.1"
+    try:
+        return str(ipaddress.IPv4Address(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an IPv4 address (or localhost), got "
+                                         f"{text[:40]!r}") from None
+
+
+def _key_file(text: str):
+    from mavswarm.signing import load_key_file
+
+    try:
+        return load_key_file(text)
+    except ValueError as exc:  # names the file, never its content
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _key_env(text: str):
+    from mavswarm.signing import load_key_env
+
+    try:
+        return load_key_env(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _stream_rate(text: str) -> tuple[str, float]:
@@ -76,18 +129,19 @@ def _stream_rate(text: str) -> tuple[str, float]:
         rate = float(hz)
     except ValueError:
         rate = -1.0
-    if not name or not 0.0 <= rate < float("inf"):
-        raise argparse.ArgumentTypeError(f"expected NAME=HZ (HZ >= 0), got {text!r}")
+    if not name or not 0.0 <= rate <= 1000:
+        raise argparse.ArgumentTypeError(f"expected NAME=HZ (0 <= HZ <= 1000), got {text[:60]!r}")
     return name.upper(), rate
 
 
 def add_emulate_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the `emulate` options to `parser`."""
     g = parser.add_argument
-    g("--count", type=_positive(int), default=1, help="number of vehicles (default 1)")
-    g("--origin", type=_floats(3, "lat,lon,alt"), default=(47.397742, 8.545594, 488.0),
+    g("--count", type=_positive(int, 65535), default=1, help="number of vehicles (default 1)")
+    g("--origin", type=_floats(3, "lat,lon,alt", (90, 180, 10_000)),
+      default=(47.397742, 8.545594, 488.0),
       help="mission frame origin lat,lon,alt (deg, deg, m AMSL)")
-    g("--speed-factor", type=_positive(float), default=1.0,
+    g("--speed-factor", type=_positive(float, 1000), default=1.0,
       help="simulated seconds per wall second, like PX4_SIM_SPEED_FACTOR (default 1)")
     g("--lockstep", action="store_true", help="run as fast as the CPU allows")
     g("--base-port", type=_port, default=14540, help="vehicle i sends to P + i (default 14540)")
@@ -98,24 +152,30 @@ def add_emulate_arguments(parser: argparse.ArgumentParser) -> None:
     dest("--gcs-port", type=_port, default=None,
          help="every vehicle sends to this one port, as PX4's GCS link sends to 14550 "
               "(QGroundControl: --gcs-port 14550)")
-    g("--host", default="127.0.0.1", help="address vehicles send to (default 127.0.0.1)")
-    g("--bind-host", default=None, help="address to bind (default: --host; 0.0.0.0 = all)")
-    g("--seed", type=int, default=0, help="seed of sensor and GPS noise (default 0)")
+    g("--host", type=_ipv4, default="127.0.0.1",
+      help="IPv4 address vehicles send to (default 127.0.0.1)")
+    g("--bind-host", type=_ipv4, default=None,
+      help="IPv4 address to bind (default: --host; 0.0.0.0 = all)")
+    g("--seed", type=_seed, default=0, help="seed of sensor and GPS noise (default 0)")
     g("--control-port", type=_port, default=None,
       help="UDP control socket on 127.0.0.1 for fault injection (see sim_backend.control)")
-    g("--spill", type=_floats(2, "north,east"), default=(300.0, 400.0),
+    g("--spill", type=_floats(2, "north,east", (1e6, 1e6)), default=(300.0, 400.0),
       help="spill position north,east (m from origin)")
-    g("--sigma", type=float, default=1.0, help="sensor distance noise sigma (m)")
-    g("--sensor-rate", type=float, default=1.0, help="CHEM reading rate (Hz, sim time)")
-    g("--gps-noise", type=float, default=0.0, help="GPS position noise sigma (m)")
+    g("--sigma", type=_nonneg(1e6), default=1.0, help="sensor distance noise sigma (m)")
+    g("--sensor-rate", type=_nonneg(1000), default=1.0, help="CHEM reading rate (Hz, sim time)")
+    g("--gps-noise", type=_nonneg(1000), default=0.0, help="GPS position noise sigma (m)")
     g("--layout", choices=("grid", "random"), default="grid", help="home layout")
-    g("--spacing", type=float, default=5.0, help="grid spacing of homes (m)")
-    g("--signing-key", type=_key, default=None, help="MAVLink 2 signing key (64 hex digits)")
+    g("--spacing", type=_nonneg(1e5), default=5.0, help="grid spacing of homes (m)")
+    key = parser.add_mutually_exclusive_group().add_argument
+    key("--signing-key-file", type=_key_file, default=None, dest="signing_key", metavar="PATH",
+        help="MAVLink 2 signing: a file only you can read (chmod 600) holding 64 hex digits")
+    key("--signing-key-env", type=_key_env, default=None, dest="signing_key", metavar="NAME",
+        help="MAVLink 2 signing: an environment variable holding 64 hex digits")
     g("--datalink-loss-action", type=int, choices=(0, 1, 2, 3), default=0,
       help="NAV_DLL_ACT: 0 off (PX4 SITL default), 1 hold, 2 RTL, 3 land")
     g("--stream-rate", type=_stream_rate, action="append", default=[], metavar="NAME=HZ",
       help="default rate of a stream, e.g. VFR_HUD=4 or ATTITUDE=0 (repeatable)")
-    g("--duration", type=_positive(float), default=None,
+    g("--duration", type=_positive(float, 1e7), default=None,
       help="stop after this many wall seconds (default: run until SIGINT/SIGTERM)")
 
 
@@ -127,6 +187,8 @@ def _send_ports(args: argparse.Namespace) -> list[int | None] | None:
 
 def config_from_args(args: argparse.Namespace) -> FleetConfig:
     """FleetConfig from parsed `emulate` arguments (ValueError names the bad field)."""
+    from sim_backend.config import FleetConfig
+
     return FleetConfig(
         count=args.count, host=args.host, bind_host=args.bind_host, base_port=args.base_port,
         listen_base_port=args.listen_base_port,
@@ -134,7 +196,7 @@ def config_from_args(args: argparse.Namespace) -> FleetConfig:
         origin=tuple(args.origin), layout=args.layout, spacing_m=args.spacing,
         speed_factor=args.speed_factor, lockstep=args.lockstep, spill_ne_m=tuple(args.spill),
         sigma_m=args.sigma, sensor_rate_hz=args.sensor_rate, gps_noise_m=args.gps_noise,
-        seed=args.seed, signing_key=args.signing_key,
+        seed=args.seed, signing_key=args.signing_key.secret if args.signing_key else None,
         datalink_loss_action=args.datalink_loss_action,
         stream_rates_hz=dict(args.stream_rate) or None)
 
@@ -150,6 +212,9 @@ _FLAGS = {
 
 def run_emulate(args: argparse.Namespace) -> int:
     """Run the fleet described by `args` until SIGINT/SIGTERM (or --duration); exit code."""
+    from sim_backend.control import ControlServer
+    from sim_backend.fleet import Fleet
+
     try:
         cfg = config_from_args(args)
     except ValueError as exc:
@@ -168,10 +233,11 @@ def run_emulate(args: argparse.Namespace) -> int:
         fleet.start()
         if args.control_port is not None:
             control = ControlServer(fleet, "127.0.0.1", args.control_port)
-    except OSError as exc:
+    except OSError as exc:  # address not on this machine, port in use: bad input
         fleet.stop()
-        print(f"emulate: error: {exc}", file=sys.stderr)
-        return 1
+        print(f"emulate: error: cannot open the vehicle sockets ({exc})", file=sys.stderr)
+        return 2
+    _warn_unsigned(args)
     old = [signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)]
     try:
         _announce(fleet, control)
@@ -189,6 +255,19 @@ def run_emulate(args: argparse.Namespace) -> int:
         fleet.stop()
     print(f"emulate: stopped after {fleet.sim_time_s:.1f} simulated seconds", flush=True)
     return 0
+
+
+def _warn_unsigned(args: argparse.Namespace) -> None:
+    from mavswarm.signing import is_loopback_host
+
+    hosts = {args.host, args.bind_host or args.host}
+    if args.signing_key is None and not all(is_loopback_host(h) for h in hosts):
+        print(f"emulate: warning: MAVLink signing is off and the vehicles are reachable beyond "
+              f"this machine ({', '.join(sorted(hosts))}): anyone on that network can command "
+              "them; use --signing-key-file (docs/twin.md, 'Signing')", file=sys.stderr)
+    elif args.signing_key is not None:
+        print(f"emulate: signing with key {args.signing_key.fingerprint} "
+              f"({args.signing_key.source})", flush=True)
 
 
 def _announce(fleet: Fleet, control: ControlServer | None) -> None:

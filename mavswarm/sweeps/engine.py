@@ -22,6 +22,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from mavswarm.mission import MissionError
 from mavswarm.sweeps.spec import Sweep, SweepError, load_sweep, parse_sweep
 from mavswarm.sweeps.store import Folder
 from mavswarm.sweeps.tables import collect, write_cells, write_curves, write_runs
@@ -72,6 +73,7 @@ def sweep(
     (default: one per core) is started. runs overrides the sweep's runs per cell.
     """
     sw = _as_sweep(spec, runs)
+    check_memory(sw)
     if out is None:
         from mavswarm.report import default_out
 
@@ -128,6 +130,24 @@ def sweep(
     header = cell_header(sw)
     cells = [dict(zip(header, r, strict=True)) for r in rows]
     return SweepResult(folder.out, sw, cells, need, total - need, len(todo), wall)
+
+
+def check_memory(sw: Sweep) -> None:
+    """SweepError unless each unit fits a worker and all per-run curves fit this process."""
+    from mavswarm.memory import available_bytes, human
+
+    need = 0
+    for c in sw.cells:
+        try:
+            c.mission.check_memory(sw.unit_runs or runs_per_unit(c.mission))
+        except MissionError as exc:
+            raise SweepError(f"cell {c.index} [{c.label}]: {exc}") from None
+        need += sw.runs * (c.mission.rounds + 1) * 3 * 8 * 2  # curves, and their tables
+    have = available_bytes()
+    if need > have:
+        raise SweepError(f"runs: {len(sw.cells)} cells x {sw.runs} runs need about "
+                         f"{human(need)} for the tables; this machine has {human(have)} "
+                         "available")
 
 
 def _as_sweep(spec: str | Path | Sweep | dict, runs: int | None) -> Sweep:
