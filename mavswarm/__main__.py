@@ -7,4 +7,5 @@ try:
 except KeyboardInterrupt:  # Ctrl-C while starting up: no traceback
     sys.exit(130)
 
-sys.exit(main())
+if __name__ == "__main__":  # not when multiprocessing's spawn re-imports it in a Dask worker
+    sys.exit(main())

@@ -1,5 +1,6 @@
-"""Command line: simulate, experiment, run, emulate. Bad input exits 2 with a clear message;
-SIGINT / SIGTERM end `simulate` and `experiment` with 130 / 143, no traceback, nothing written.
+"""Command line: simulate, sweep, experiment, run, emulate. Bad input exits 2 with a clear
+message; SIGINT / SIGTERM end `simulate` with 130 / 143, no traceback, nothing written, and
+`sweep` / `experiment` with 130 / 143 keeping every finished unit (resumable).
 """
 
 from __future__ import annotations
@@ -69,6 +70,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--runs", type=_positive_int("--runs"))
     e.add_argument("--seed", type=_positive_int("--seed"), default=0)
     e.add_argument("--out", type=Path)
+    from mavswarm.sweeps.cli import add_dask_arguments, add_sweep_parser
+
+    add_dask_arguments(e, _positive_int("--workers"))
+    add_sweep_parser(sub, _positive_int("--runs"))
     r = sub.add_parser("run", help="fly a mission live over MAVLink (embedded emulator or PX4)")
     r.add_argument("mission", type=Path)
     r.add_argument("--out", type=Path)
@@ -76,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
                         formatter_class=argparse.RawDescriptionHelpFormatter,
                         epilog=_emulate_epilog())
     _add_emulate(em)
-    for q in (s, e, r):
+    for q in (s, e, r, sub.choices["sweep"]):
         q.add_argument("--quiet", action="store_true", help="no progress output")
     return p
 
@@ -100,7 +105,7 @@ def _add_emulate(parser: argparse.ArgumentParser) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the process exit code."""
     args = build_parser().parse_args(argv)
-    offline = args.command in ("simulate", "experiment")
+    offline = args.command in ("simulate", "experiment", "sweep")
     old = {}
     if offline:
         old = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -125,17 +130,14 @@ def _dispatch(args: argparse.Namespace) -> int:
         from sim_backend.cli import run_emulate
 
         return run_emulate(args)
-    if args.command == "experiment":
-        from mavswarm.experiments import EXPERIMENTS, run_experiment
+    if args.command == "sweep":
+        from mavswarm.sweeps.cli import run_sweep_command
 
-        out = args.out or default_out(args.name)
-        check_out(out)
-        make, default_runs = EXPERIMENTS[args.name]
-        for setting in make():
-            setting.mission.check_memory(args.runs or default_runs)
-        run_experiment(args.name, out, runs=args.runs, seed=args.seed, progress=not args.quiet)
-        print(f"wrote {out}")
-        return 0
+        return run_sweep_command(args)
+    if args.command == "experiment":
+        from mavswarm.experiments import run_experiment_command
+
+        return run_experiment_command(args)
     mission = load_mission(args.mission)
     out = args.out or default_out(args.command)
     check_out(out)

@@ -133,7 +133,9 @@ def test_two_live_runs_on_one_folder_second_exits_2(tmp_path):
     assert rounds == [str(i) for i in range(len(rounds))] and len(rounds) >= 4  # one writer
 
 
-@pytest.mark.parametrize("command", ["simulate", "experiment"])
+# `experiment` is a resumable sweep now (it keeps finished units on a signal): its SIGINT /
+# SIGTERM behaviour is tested in tests/test_sweep_cluster.py.
+@pytest.mark.parametrize("command", ["simulate"])
 @pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_exits_with_its_code_no_traceback_nothing_written(tmp_path, command, sig, code):
     out = tmp_path / "out"
@@ -158,9 +160,9 @@ def test_signal_exits_with_its_code_no_traceback_nothing_written(tmp_path, comma
 
 
 def _sigkill_experiment(out: Path) -> None:
-    """Start a long experiment into `out` and SIGKILL it once its work has begun."""
-    proc = subprocess.Popen([sys.executable, "-m", "mavswarm", "experiment", "d2d-vs-bs",
-                             "--runs", "300", "--out", str(out), "--quiet"], cwd=ROOT,
+    """Start a long simulation into `out` and SIGKILL it once its work has begun."""
+    proc = subprocess.Popen([sys.executable, "-m", "mavswarm", "simulate", MISSION,
+                             "--runs", "3000", "--out", str(out), "--quiet"], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         _wait_for(lambda: bool(_partials(out.parent)))
