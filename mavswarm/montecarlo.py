@@ -2,7 +2,8 @@
 
 Positions come from ideal kinematics (an agent reaches its target each round) and readings
 from the world's sensor model; the decision side is the core's `swarm_round`, the same one
-the live twin server calls.
+the live twin server calls (compiled with numba: the first call on a machine compiles and
+caches the kernels, see README).
 """
 
 from __future__ import annotations
@@ -34,11 +35,27 @@ class SimResult:
     rounds_to_target: np.ndarray
     tx_to_target: np.ndarray
     final_pos_m: np.ndarray
+    budget_stopped: np.ndarray | None = None
 
     @property
     def cum_tx(self) -> np.ndarray:
         """Cumulative transmissions (T+1, R)."""
         return np.cumsum(self.tx, axis=0)
+
+    @property
+    def final_mean_m(self) -> np.ndarray:
+        """Per run (R,): mean true distance after the last round."""
+        return self.mean_m[-1]
+
+    @property
+    def final_within(self) -> np.ndarray:
+        """Per run (R,): fraction of agents within the arrival radius after the last round."""
+        return self.within[-1]
+
+    @property
+    def total_tx(self) -> np.ndarray:
+        """Per run (R,): transmissions spent over the whole run."""
+        return self.tx.sum(axis=0)
 
 
 def simulate(
@@ -47,8 +64,14 @@ def simulate(
     seed: int | None = None,
     run_offset: int = 0,
     on_round: Callable[[int], None] | None = None,
+    on_positions: Callable[[int, np.ndarray], None] | None = None,
 ) -> SimResult:
-    """Run `runs` Monte-Carlo runs (indices run_offset...) of `mission` with `seed`."""
+    """Run `runs` Monte-Carlo runs (indices run_offset...) of `mission` with `seed`.
+
+    `on_round(t)` is called after each round; `on_positions(t, pos)` with every run's
+    positions (R,N,2) at the start (t = 0) and after each round (read-only; copy to keep).
+    `budget_stopped` (R,) in the result marks runs the total budget stopped early.
+    """
     tune_allocator()
     runs = mission.runs if runs is None else runs
     seed = mission.seed if seed is None else seed
@@ -65,26 +88,32 @@ def simulate(
     tx = np.zeros((T + 1, runs), dtype=np.int64)
     spent = np.zeros(runs, dtype=np.int64)
     active = np.ones(runs, dtype=bool)
+    stopped = np.zeros(runs, dtype=bool)
     _record(curves, 0, distance_metrics(d_true, radius))
+    if on_positions is not None:
+        on_positions(0, pos)
     for t in range(1, T + 1):
         if mission.metrics.stop_at_fraction:
             active &= curves["within"][t - 1] < mission.metrics.fraction
         out = swarm_round(state, pos, d_hat, present, mission.scheme, mission.pso, rng, spent,
                           active=active)
         state, pos = out.state, out.target_m
+        stopped |= active & ~out.executed
         active &= out.executed
         d_true = true_distance_m(pos, spill)
         d_hat = add_noise(d_true, sigma, rng)
         tx[t] = out.tx
         spent += out.tx
         _record(curves, t, distance_metrics(d_true, radius))
+        if on_positions is not None:
+            on_positions(t, pos)
         if on_round is not None:
             on_round(t)
     reach = first_reach(curves["within"], mission.metrics.fraction)
     cum = np.cumsum(tx, axis=0)
     tx_reach = np.where(reach >= 0, cum[np.maximum(reach, 0), np.arange(runs)], -1)
     return SimResult(seed, ids, curves["mean_m"], curves["median_m"], curves["within"], tx,
-                     reach, tx_reach, pos)
+                     reach, tx_reach, pos, stopped)
 
 
 def _record(curves: dict[str, np.ndarray], t: int, m: dict[str, np.ndarray]) -> None:

@@ -80,6 +80,10 @@ def _scalar(tp: Any, value: Any, path: str) -> Any:
     elif tp is str:
         if isinstance(value, str):
             return value
+    elif tp is dict:  # a free mapping, checked by its owner (e.g. a plug-in scheme's params)
+        if isinstance(value, dict):
+            return value
+        raise MissionError(f"{path}: expected a mapping, got {value!r}")
     else:
         raise MissionError(f"{path}: unsupported type {tp!r}")
     raise MissionError(f"{path}: expected {tp.__name__}, got {value!r}")

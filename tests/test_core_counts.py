@@ -95,14 +95,20 @@ def test_bs_picks_are_distinct_others_and_uniform():
     assert np.all(np.abs(counts[1:] - expected) < 5 * np.sqrt(expected))
 
 
-def test_full_exchange_best_matches_brute_force():
-    from mavswarm.core.schemes import _best_of_others
-
+@pytest.mark.parametrize("absent", [False, True])
+def test_full_exchange_best_matches_brute_force(absent):
+    """BS with K = every other agent: each agent hears the best of the other present ones."""
     rng = BatchRng(8, 4)
     d = rng.random("sensor", (13,))
-    best, src = _best_of_others(d)
+    pos = rng.random("init", (13, 2)) * 100
+    present = np.ones((4, 13), bool)
+    if absent:
+        present[:, [2, 7]] = False
+    out = exchange(SchemeConfig("bs", k=None), pos, d, present, d, pos, rng)
     for r in range(4):
-        for i in range(13):
-            others = [j for j in range(13) if j != i]
+        for i in np.flatnonzero(present[r]):
+            others = [j for j in np.flatnonzero(present[r]) if j != i]
             j = min(others, key=lambda j: d[r, j])
-            assert src[r, i] == j and best[r, i] == d[r, j]
+            assert out.heard_d_m[r, i] == d[r, j]
+            np.testing.assert_array_equal(out.heard_pos_m[r, i], pos[r, j])
+        assert out.tx[r] == 4 * len(others) * (len(others) + 1)

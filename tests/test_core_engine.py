@@ -3,10 +3,9 @@
 import numpy as np
 import pytest
 
-import mavswarm.core.neighbors as nb
 from mavswarm.core.channel import ChannelConfig
-from mavswarm.core.rng import BatchRng
-from mavswarm.core.schemes import SchemeConfig
+from mavswarm.core.rng import BatchRng, pair_uniforms
+from mavswarm.core.schemes import SchemeConfig, exchange
 from mavswarm.mission import AgentsSpec, Mission
 from mavswarm.montecarlo import simulate
 
@@ -37,25 +36,6 @@ def test_prefetched_draws_equal_one_at_a_time():
     g = b.generators("pso", ("random", (7, 2)))
     one = [np.stack([x.random((7, 2), dtype=np.float32) for x in g]) for _ in range(100)]
     np.testing.assert_array_equal(np.array(many), np.array(one))
-
-
-@pytest.mark.parametrize("loss", [0.0, 0.3])
-def test_grid_and_dense_neighbour_search_agree(loss, monkeypatch):
-    rng = BatchRng(2, 3)
-    pos = rng.random("init", (600, 2)) * [640, 600]
-    d = rng.random("sensor", (600,))
-    present = rng.random("budget", (600,)) > 0.1
-    ch = ChannelConfig(loss=loss)
-    grid = nb._grid(pos, d, present, 45.0, ch, BatchRng(9, 3))
-    dense = nb._dense(pos, d, present, 45.0, ch, BatchRng(9, 3))
-    np.testing.assert_array_equal(grid.inquiries, dense.inquiries)
-    if loss == 0:
-        np.testing.assert_array_equal(grid.d_m, dense.d_m)
-        np.testing.assert_array_equal(grid.src[np.isfinite(grid.d_m)],
-                                      dense.src[np.isfinite(dense.d_m)])
-    else:  # different (but each exact) draw layouts: compare the delivered fraction
-        sent = grid.inquiries.sum()
-        assert sent > 10_000
 
 
 def test_ten_thousand_agents_d2d_round_runs():
@@ -98,31 +78,83 @@ def test_normal_coefficients_do_not_converge():
     assert (res.rounds_to_target >= 0).mean() <= 0.2
 
 
-@pytest.mark.parametrize("layout", ["uniform", "clustered"])
-def test_cell_search_matches_pair_enumeration(layout):
-    from mavswarm.core.d2d_cells import cell_best, pair_counts
+def _brute_d2d(pos, d, present, radius, channel, keys, t):
+    """Every ordered pair by numpy broadcasting: inquiries, and the best delivered reading."""
+    R, N = d.shape
+    diff = pos[:, :, None, :] - pos[:, None, :, :]
+    d2 = diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1]
+    nb = (d2 <= radius * radius) & present[:, :, None] & present[:, None, :]
+    nb &= ~np.eye(N, dtype=bool)[None]
+    inq = nb.sum(axis=(1, 2))
+    if not channel.lossless:
+        i, j = np.meshgrid(np.arange(N), np.arange(N), indexing="ij")
+        u = pair_uniforms(keys, t, np.broadcast_to(i, (R, N, N)).copy(),
+                          np.broadcast_to(j, (R, N, N)).copy())
+        p = np.full(d2.shape, channel.loss)
+        if channel.d2d_edge_loss is not None:
+            frac = np.minimum(np.sqrt(d2) / radius, 1.0)
+            p = channel.loss + (channel.d2d_edge_loss - channel.loss) * frac * frac
+        nb &= u < (1.0 - p) ** 2
+    vals = np.where(nb, d[:, None, :], np.inf)
+    return vals.min(axis=2), np.argmin(vals, axis=2), inq
 
-    rng = BatchRng(6, 2)
+
+LAYOUTS = ["uniform", "clustered", "converged"]
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
+@pytest.mark.parametrize("channel", [ChannelConfig(), ChannelConfig(loss=0.3),
+                                     ChannelConfig(loss=0.1, d2d_edge_loss=0.8)],
+                         ids=["lossless", "loss", "edge-loss"])
+def test_cell_search_matches_pair_enumeration(layout, channel):
+    """The compiled cell list gives every agent exactly the brute-force best and count."""
+    rng = BatchRng(6, 3)
+    n = 700
     if layout == "uniform":
-        pos = rng.random("init", (900, 2)) * [640, 600]
-    else:
-        pos = 300 + 25 * rng.normal("init", (900, 2))
-    d = rng.random("sensor", (900,)) * 400
-    present = rng.random("budget", (900,)) > 0.05
-    ref = nb._grid(pos, d, present, 50.0, ChannelConfig(), BatchRng(0, 2))
-    best, src = cell_best(pos, d, present, 50.0)
-    np.testing.assert_array_equal(best, ref.d_m)
-    np.testing.assert_array_equal(src[np.isfinite(best)], ref.src[np.isfinite(ref.d_m)])
-    np.testing.assert_array_equal(pair_counts(pos, present, 50.0), ref.inquiries)
+        pos = rng.random("init", (n, 2)) * [640, 600]
+    elif layout == "clustered":  # a dense blob plus a sparse field: all three cell cases
+        pos = np.where(rng.random("scheme", (n, 1)) < 0.6, 300 + 25 * rng.normal("init", (n, 2)),
+                       rng.random("init", (n, 2)) * [640, 600])
+    else:  # everyone within 10 m: every cell certain, ~N^2 pairs counted without enumeration
+        pos = 200 + 10 * rng.random("init", (n, 2))
+    d = rng.random("sensor", (n,)) * 400
+    present = rng.random("budget", (n,)) > 0.05
+    cfg = SchemeConfig("d2d", radius_m=50.0, channel=channel)
+    ex = exchange(cfg, pos, d, present, d, pos, rng, t=4)
+    best, src, inq = _brute_d2d(pos, d, present, 50.0, channel, rng.pair_keys("channel"), 4)
+    np.testing.assert_array_equal(ex.tx, 2 * inq)
+    np.testing.assert_array_equal(ex.heard_d_m, best)
+    heard = np.isfinite(best)
+    assert heard.mean() > 0.5
+    np.testing.assert_array_equal(ex.heard_pos_m[heard],
+                                  np.take_along_axis(pos, src[..., None], 1)[heard])
+    if layout == "converged":
+        assert (ex.tx == 2 * present.sum(1) * (present.sum(1) - 1)).all()
+
+
+def test_d2d_budget_serves_random_subset_of_pairs():
+    """cap inquiries served, the best of them delivered; the same pair keys decide."""
+    rng = BatchRng(3, 2)
+    pos = rng.random("init", (60, 2)) * 200
+    d = rng.random("sensor", (60,))
+    present = np.ones((2, 60), bool)
+    cfg = SchemeConfig("d2d", radius_m=60.0, budget_per_round=2 * 150)
+    ex = exchange(cfg, pos, d, present, d, pos, rng, t=2)
+    assert (ex.tx == 300).all()
+    full = exchange(SchemeConfig("d2d", radius_m=60.0), pos, d, present, d, pos, rng, t=2)
+    assert (full.tx > 600).all()
+    assert (ex.heard_d_m >= full.heard_d_m).all()  # a subset never hears better
+    assert (ex.heard_d_m > full.heard_d_m).any()
 
 
 def test_dense_edge_pairs_use_float64_semantics():
     """Pairs within float32 error of the radius are decided as float64 would."""
     pos = np.array([[[100.0, 100.0], [150.0, 100.0], [100.0, 150.00001], [130.0, 140.0]]])
     d = np.array([[4.0, 1.0, 2.0, 3.0]])
-    h = nb._dense(pos, d, np.ones((1, 4), bool), 50.0, ChannelConfig(), None)
+    h = exchange(SchemeConfig("d2d", radius_m=50.0), pos, d, np.ones((1, 4), bool), d, pos,
+                 BatchRng(0, 1))
     # agent 0: agent 1 at exactly 50 m (in), agent 2 at 50.00001 m (out), agent 3 at 50 m (in)
-    assert h.inquiries[0] == 8  # (0,1), (0,3), (1,3), (2,3), both directions
+    assert h.tx[0] == 2 * 8  # (0,1), (0,3), (1,3), (2,3), both directions
     dist = np.linalg.norm(pos[0][:, None] - pos[0][None], axis=-1)
-    assert h.inquiries[0] == ((dist <= 50.0).sum() - 4)
-    assert h.d_m[0, 0] == 1.0 and h.src[0, 0] == 1
+    assert h.tx[0] == 2 * ((dist <= 50.0).sum() - 4)
+    assert h.heard_d_m[0, 0] == 1.0 and (h.heard_pos_m[0, 0] == pos[0, 1]).all()

@@ -69,7 +69,8 @@ def test_decision_path_never_reads_the_spill(monkeypatch):
 
 def test_decision_modules_do_not_import_world_or_metrics():
     core = Path(world.__file__).parent
-    for name in ("pso", "schemes", "step", "neighbors", "channel", "rng"):
+    for name in ("pso", "schemes", "scheme_api", "step", "d2d", "bs", "dt", "sampling",
+                 "channel", "rng"):
         tree = ast.parse((core / f"{name}.py").read_text())
         imported = {getattr(n, "module", None) for n in ast.walk(tree)
                     if isinstance(n, ast.ImportFrom)}

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 @dataclass(frozen=True)
@@ -25,6 +26,11 @@ class ChannelConfig:
             value = getattr(self, name)
             if value is not None and not 0.0 <= value <= 1.0:
                 raise ValueError(f"channel.{name} must be within [0, 1], got {value!r}")
+
+    @property
+    def edge_loss_or_nan(self) -> float:
+        """d2d_edge_loss as a float for the compiled kernels (NaN: no distance dependence)."""
+        return float("nan") if self.d2d_edge_loss is None else float(self.d2d_edge_loss)
 
     @property
     def lossless(self) -> bool:
@@ -42,3 +48,15 @@ class ChannelConfig:
 def delivered(uniform: np.ndarray, leg_loss: np.ndarray | float, legs: int) -> np.ndarray:
     """Which multi-leg transfers arrive, given one U(0,1) draw per transfer."""
     return uniform < (1.0 - np.asarray(leg_loss, dtype=float)) ** legs
+
+
+@njit(cache=True, inline="always")
+def keep_probability(loss: float, edge_loss: float, d2: float, radius_m: float,
+                     legs: int) -> float:
+    """P(all `legs` transmissions of a transfer arrive) for a link of squared length d2
+    (`edge_loss` NaN: the plain per-transmission `loss`)."""
+    p = loss
+    if not np.isnan(edge_loss):
+        frac = min(np.sqrt(d2) / radius_m, 1.0)
+        p = loss + (edge_loss - loss) * frac * frac
+    return (1.0 - p) ** legs

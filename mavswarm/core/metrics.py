@@ -6,6 +6,7 @@ Metrics read the true spill position; the decision code never calls them.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit, prange
 
 from mavswarm.core.world import true_distance_m
 
@@ -26,26 +27,29 @@ def distance_metrics(
     d: np.ndarray, radius_m: float, present: np.ndarray | None = None
 ) -> dict[str, np.ndarray]:
     """`round_metrics` from true distances d (R,N)."""
-    if present is None:
-        return {
-            "mean_m": d.mean(axis=1),
-            "median_m": _median(d),
-            "within": (d <= radius_m).mean(axis=1),
-        }
-    dm = np.where(present, d, np.nan)
-    n = np.maximum(present.sum(axis=1), 1)
-    return {
-        "mean_m": np.nanmean(dm, axis=1),
-        "median_m": np.nanmedian(dm, axis=1),
-        "within": ((d <= radius_m) & present).sum(axis=1) / n,
-    }
+    d = np.ascontiguousarray(d, dtype=np.float64)
+    mask = np.ones(d.shape, dtype=np.bool_) if present is None else \
+        np.ascontiguousarray(present, dtype=np.bool_)
+    mean, median, within = _distance_metrics(d, float(radius_m), mask)
+    return {"mean_m": mean, "median_m": median, "within": within}
 
 
-def _median(d: np.ndarray) -> np.ndarray:
-    """Median along axis 1 by one partition (np.median's generic path is 3x slower here)."""
-    n = d.shape[1]
-    mid = np.partition(d, [(n - 1) // 2, n // 2], axis=1)
-    return 0.5 * (mid[:, (n - 1) // 2] + mid[:, n // 2])
+@njit(parallel=True, cache=True)
+def _distance_metrics(d, radius, present):
+    R = d.shape[0]
+    mean, median, within = np.empty(R), np.empty(R), np.empty(R)
+    for r in prange(R):
+        mean[r], median[r], within[r] = _run_metrics(d[r], radius, present[r])
+    return mean, median, within
+
+
+@njit(cache=True)
+def _run_metrics(d, radius, present):
+    """Mean and median over the present agents (NaN if none), fraction of them within."""
+    sel = d[present]
+    if sel.size == 0:
+        return np.nan, np.nan, 0.0
+    return sel.mean(), np.median(sel), np.count_nonzero(sel <= radius) / sel.size
 
 
 def first_reach(within: np.ndarray, fraction: float) -> np.ndarray:

@@ -1,22 +1,23 @@
-"""Algorithm 1 of the paper (modified PSO) as pure functions on batched arrays.
+"""Algorithm 1 of the paper (modified PSO) on batched arrays, compiled with numba.
 
 Shapes: R runs, N agents. Positions `(R, N, 2)` in metres, readings `(R, N)` in metres.
 The functions see only what an agent may know (its position, its reading and the readings
 it heard); the true spill position never enters here, only `metrics` reads it.
 
-A round is `tell` (fold in the new reading and what was heard), `draw_coefficients`,
-`ask` (velocity update eq. (1) with the |v| <= v_max rescaling, target eq. (2)), and
-`commit` (keep the new velocity only for agents that really moved).
+A round's PSO part is `update`: fold in the new reading and what was heard (lines 8-15),
+velocity update eq. (1) with the |v| <= v_max rescaling, target eq. (2), and keep the new
+velocity only for agents that really move. `draw_coefficients` makes its r1, r2.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit, prange
 
 from mavswarm.core.rng import BatchRng
-from mavswarm.core.vec import as_complex, as_vec, where_vec
 
 RANDOM_KINDS = ("uniform", "uniform2", "normal")
 
@@ -61,6 +62,8 @@ class SwarmState:
     nbest_pos_m: np.ndarray
     report_d_m: np.ndarray
     report_pos_m: np.ndarray
+    t: int = 0
+    scheme_memory: object = field(default=None, compare=False)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -70,8 +73,8 @@ class SwarmState:
 
 def init_swarm(pos_m: np.ndarray, d_hat_m: np.ndarray) -> SwarmState:
     """Algorithm 1 lines 2-5: bests start at each agent's first reading; v0 = 0."""
-    pos = np.asarray(pos_m, dtype=float)
-    d = np.asarray(d_hat_m, dtype=float)
+    pos = np.ascontiguousarray(pos_m, dtype=float)
+    d = np.ascontiguousarray(d_hat_m, dtype=float)
     return SwarmState(
         vel_m=np.zeros_like(pos),
         best_d_m=d.copy(),
@@ -83,75 +86,99 @@ def init_swarm(pos_m: np.ndarray, d_hat_m: np.ndarray) -> SwarmState:
     )
 
 
-def tell(
-    state: SwarmState,
-    pos_m: np.ndarray,
-    d_hat_m: np.ndarray,
-    fresh: np.ndarray,
-    heard_d_m: np.ndarray,
-    heard_pos_m: np.ndarray,
-) -> SwarmState:
-    """Fold round-t knowledge into the bests (Algorithm 1 lines 8-15).
-
-    fresh (R,N): agents whose own reading d_hat_m reached the decision side this round.
-    heard_d_m (R,N): best reading heard this round (+inf if none), at heard_pos_m (R,N,2).
-    Bests only ever improve; p_g is stored with g (the paper's listing forgets it).
-    """
-    own = fresh & (d_hat_m < state.best_d_m)
-    heard = heard_d_m < state.nbest_d_m
-    return replace(
-        state,
-        best_d_m=np.where(own, d_hat_m, state.best_d_m),
-        best_pos_m=where_vec(own, pos_m, state.best_pos_m),
-        nbest_d_m=np.where(heard, heard_d_m, state.nbest_d_m),
-        nbest_pos_m=where_vec(heard, heard_pos_m, state.nbest_pos_m),
-    )
-
-
-def draw_coefficients(
-    params: PsoParams, rng: BatchRng, agents: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """r1, r2 for one round, each (R,N,1) (scalar per agent) or (R,N,2) for `uniform2`."""
+def draw_coefficients(params: PsoParams, rng: BatchRng, agents: int) -> np.ndarray:
+    """r1, r2 for one round: (R,N,2) scalars per agent [r1, r2], or (R,N,4) for `uniform2`
+    [r1x, r1y, r2x, r2y]."""
     if params.random == "uniform":
-        r = rng.random("pso", (agents, 2))
-        return r[..., 0:1], r[..., 1:2]
+        return rng.random("pso", (agents, 2))
     if params.random == "uniform2":
-        r = rng.random("pso", (agents, 4))
-        return r[..., 0:2], r[..., 2:4]
-    r = rng.normal("pso", (agents, 2))
-    return r[..., 0:1], r[..., 1:2]
+        return rng.random("pso", (agents, 4))
+    return rng.normal("pso", (agents, 2))
 
 
-def ask(
-    state: SwarmState, pos_m: np.ndarray, params: PsoParams, r1: np.ndarray, r2: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (1) with |v| clamped to v_max by rescaling, then eq. (2).
+def update(state: SwarmState, pos_m: np.ndarray, d_hat_m: np.ndarray, fresh: np.ndarray,
+           heard_d_m: np.ndarray, heard_pos_m: np.ndarray, move: np.ndarray,
+           executed: np.ndarray, r: np.ndarray, params: PsoParams,
+           bounds_m: tuple[float, float] | None) -> tuple[SwarmState, np.ndarray]:
+    """One round of Algorithm 1's PSO for runs that `executed` (R,); returns (state, target).
 
-    Returns (vel (R,N,2), target (R,N,2)).
+    fresh (R,N): agents whose reading reached the decision side (their reports and own bests
+    take it); heard_d_m/heard_pos_m: best reading heard (+inf if none) and where; move: who
+    gets a new target (the others hold: target = position, velocity kept); r from
+    `draw_coefficients`; bounds_m = (width, height) clamps targets to the map.
     """
-    if r1.shape[-1] == 1:  # one scalar per agent: 2-D vectors as complex numbers (fast path)
-        zp = as_complex(pos_m)
-        v = as_complex(state.best_pos_m) - zp
-        v *= (params.c1 * r1[..., 0]).astype(np.complex128)
-        t = as_complex(state.nbest_pos_m) - zp
-        t *= (params.c2 * r2[..., 0]).astype(np.complex128)
-        v += t
-        v += as_complex(state.vel_m) if params.inertia == 1 else params.inertia * \
-            as_complex(state.vel_m)
-        scale = np.minimum(1.0, params.v_max_m / np.maximum(np.abs(v), 1e-300))
-        v *= scale.astype(np.complex128)
-        return as_vec(v), as_vec(v + zp)
-    vel = (
-        params.inertia * state.vel_m
-        + params.c1 * r1 * (state.best_pos_m - pos_m)
-        + params.c2 * r2 * (state.nbest_pos_m - pos_m)
-    )
-    speed = np.sqrt(vel[..., 0] ** 2 + vel[..., 1] ** 2)
-    scale = np.minimum(1.0, params.v_max_m / np.maximum(speed, 1e-300))
-    vel *= scale[..., None]
-    return vel, pos_m + vel
+    width, height = (np.inf, np.inf) if bounds_m is None else (float(bounds_m[0]),
+                                                             float(bounds_m[1]))
+    out = _update(pos_m, d_hat_m, state.vel_m, state.best_d_m, state.best_pos_m,
+                  state.nbest_d_m, state.nbest_pos_m, state.report_d_m, state.report_pos_m,
+                  fresh, heard_d_m, heard_pos_m, move, executed, r, params.c1, params.c2,
+                  params.inertia, params.v_max_m, r.shape[2] == 4, bounds_m is not None,
+                  width, height)
+    vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, target = out
+    return SwarmState(vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos,
+                      state.t, state.scheme_memory), target
 
 
-def commit(state: SwarmState, vel_m: np.ndarray, moved: np.ndarray) -> SwarmState:
-    """Keep the new velocity where the agent moved; agents that held keep their old one."""
-    return replace(state, vel_m=where_vec(moved, vel_m, state.vel_m))
+@njit(parallel=True, cache=True)
+def _update(pos, d_hat, vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, fresh,
+            heard_d, heard_pos, move, executed, r, c1, c2, w, vmax, per_axis, clamp, width,
+            height):
+    o_vel, o_best_pos, o_nbest_pos = np.empty_like(vel), np.empty_like(best_pos), \
+        np.empty_like(nbest_pos)
+    o_rep_pos, target = np.empty_like(rep_pos), np.empty_like(pos)
+    o_best_d, o_nbest_d, o_rep_d = np.empty_like(best_d), np.empty_like(nbest_d), \
+        np.empty_like(rep_d)
+    for ri in prange(d_hat.shape[0]):
+        _update_run(pos[ri], d_hat[ri], vel[ri], best_d[ri], best_pos[ri], nbest_d[ri],
+                    nbest_pos[ri], rep_d[ri], rep_pos[ri], fresh[ri], heard_d[ri],
+                    heard_pos[ri], move[ri], executed[ri], r[ri], c1, c2, w, vmax, per_axis,
+                    clamp, width, height, o_vel[ri], o_best_d[ri], o_best_pos[ri],
+                    o_nbest_d[ri], o_nbest_pos[ri], o_rep_d[ri], o_rep_pos[ri], target[ri])
+    return o_vel, o_best_d, o_best_pos, o_nbest_d, o_nbest_pos, o_rep_d, o_rep_pos, target
+
+
+@njit(cache=True)
+def _update_run(pos, d_hat, vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, fresh,
+                heard_d, heard_pos, move, on, r, c1, c2, w, vmax, per_axis, clamp, width,
+                height, o_vel, o_best_d, o_best_pos, o_nbest_d, o_nbest_pos, o_rep_d,
+                o_rep_pos, target):
+    """One run of `update` (its arrays without the runs axis)."""
+    for i in range(d_hat.size):
+        px, py, d = pos[i, 0], pos[i, 1], d_hat[i]
+        f = on and fresh[i]
+        # lines 8-15: reports, own best, neighbourhood best (bests only ever improve)
+        if f:
+            o_rep_d[i], o_rep_pos[i, 0], o_rep_pos[i, 1] = d, px, py
+        else:
+            o_rep_d[i], o_rep_pos[i, 0], o_rep_pos[i, 1] = rep_d[i], rep_pos[i, 0], rep_pos[i, 1]
+        if f and d < best_d[i]:
+            bd, bx, by = d, px, py
+        else:
+            bd, bx, by = best_d[i], best_pos[i, 0], best_pos[i, 1]
+        hd = heard_d[i] if on else np.inf
+        if hd < nbest_d[i]:
+            gd, gx, gy = hd, heard_pos[i, 0], heard_pos[i, 1]
+        else:
+            gd, gx, gy = nbest_d[i], nbest_pos[i, 0], nbest_pos[i, 1]
+        o_best_d[i], o_best_pos[i, 0], o_best_pos[i, 1] = bd, bx, by
+        o_nbest_d[i], o_nbest_pos[i, 0], o_nbest_pos[i, 1] = gd, gx, gy
+        vx0, vy0 = vel[i, 0], vel[i, 1]
+        if on and move[i]:
+            # eq. (1), then |v| <= v_max by rescaling, then eq. (2)
+            if per_axis:
+                a1x, a1y, a2x, a2y = c1 * r[i, 0], c1 * r[i, 1], c2 * r[i, 2], c2 * r[i, 3]
+            else:
+                a1x = a1y = c1 * r[i, 0]
+                a2x = a2y = c2 * r[i, 1]
+            vx = w * vx0 + a1x * (bx - px) + a2x * (gx - px)
+            vy = w * vy0 + a1y * (by - py) + a2y * (gy - py)
+            speed = math.hypot(vx, vy)
+            if speed > vmax:
+                vx, vy = vx * vmax / speed, vy * vmax / speed
+            tx, ty = px + vx, py + vy
+            if clamp:
+                tx, ty = min(max(tx, 0.0), width), min(max(ty, 0.0), height)
+                vx, vy = tx - px, ty - py
+            o_vel[i, 0], o_vel[i, 1], target[i, 0], target[i, 1] = vx, vy, tx, ty
+        else:
+            o_vel[i, 0], o_vel[i, 1], target[i, 0], target[i, 1] = vx0, vy0, px, py

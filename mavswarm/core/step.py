@@ -1,7 +1,8 @@
 """One round of the swarm for every run at once: exchange, bests, velocity, next targets.
 
 Both the offline engine and the live twin server call `swarm_round`; it is the only place
-Algorithm 1's round is put together.
+Algorithm 1's round is put together: the scheme's exchange (compiled for the built-in
+schemes), the total-budget gate, then the compiled PSO update (`pso.update`).
 """
 
 from __future__ import annotations
@@ -10,10 +11,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from mavswarm.core.pso import PsoParams, SwarmState, ask, commit, draw_coefficients, tell
+from mavswarm.core.pso import PsoParams, SwarmState, draw_coefficients, update
 from mavswarm.core.rng import BatchRng
-from mavswarm.core.schemes import SchemeConfig, exchange
-from mavswarm.core.vec import where_vec
+from mavswarm.core.scheme_api import RoundView
+from mavswarm.core.schemes import SchemeConfig, make_scheme
 
 
 @dataclass(frozen=True)
@@ -47,25 +48,21 @@ def swarm_round(
     scheme.budget_total (or that is not `active`) does not execute. bounds_m = (width, height)
     clamps targets to the map.
     """
+    pos_m = np.ascontiguousarray(pos_m, dtype=np.float64)
+    d_hat_m = np.ascontiguousarray(d_hat_m, dtype=np.float64)
+    present = np.ascontiguousarray(present, dtype=np.bool_)
     R, N = d_hat_m.shape
-    ex = exchange(scheme, pos_m, d_hat_m, present, state.report_d_m, state.report_pos_m, rng)
-    executed = np.ones(R, dtype=bool) if active is None else active.copy()
+    t = state.t + 1
+    sch = make_scheme(scheme)
+    view = RoundView(t, pos_m, d_hat_m, present, state.report_d_m, state.report_pos_m,
+                     state.scheme_memory)
+    ex = sch.exchange(view, rng).checked(scheme.kind, R, N)
+    executed = np.ones(R, dtype=bool) if active is None else np.array(active, dtype=bool)
     if scheme.budget_total is not None:
         executed &= spent_tx + ex.tx <= scheme.budget_total
-    run_on = executed[:, None]
-    state = replace(
-        state,
-        report_d_m=np.where(run_on, ex.report_d_m, state.report_d_m),
-        report_pos_m=where_vec(run_on, ex.report_pos_m, state.report_pos_m),
-    )
-    heard_d = np.where(run_on, ex.heard_d_m, np.inf)
-    state = tell(state, pos_m, d_hat_m, ex.fresh & run_on, heard_d, ex.heard_pos_m)
-    r1, r2 = draw_coefficients(pso, rng, N)
-    vel, target = ask(state, pos_m, pso, r1, r2)
-    if bounds_m is not None:
-        target = np.clip(target, 0.0, np.asarray(bounds_m, dtype=float))
-        vel = target - pos_m
-    move = ex.move & run_on
-    state = commit(state, vel, move)
-    target = where_vec(move, target, pos_m)
-    return RoundOutput(state, target, move, np.where(executed, ex.tx, 0), executed)
+    r = draw_coefficients(pso, rng, N)
+    new, target = update(state, pos_m, d_hat_m, ex.fresh, ex.heard_d_m, ex.heard_pos_m,
+                         ex.move, executed, r, pso, bounds_m)
+    new = replace(new, t=t, scheme_memory=ex.memory)
+    move = ex.move & executed[:, None]
+    return RoundOutput(new, target, move, np.where(executed, ex.tx, 0), executed)

@@ -7,15 +7,25 @@ decision path (`pso`, `schemes`, `step`) never imports it.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit, prange
 
 from mavswarm.core.rng import BatchRng
-from mavswarm.core.vec import as_complex
 
 
 def true_distance_m(pos_m: np.ndarray, spill_m: np.ndarray) -> np.ndarray:
     """Distance (R,N) from positions (R,N,2) to the spill (2,)."""
     sx, sy = (float(v) for v in spill_m)
-    return np.abs(as_complex(pos_m) - complex(sx, sy))
+    return _distance(np.ascontiguousarray(pos_m, dtype=np.float64), sx, sy)
+
+
+@njit(parallel=True, cache=True)
+def _distance(pos, sx, sy):
+    R, N = pos.shape[:2]
+    out = np.empty((R, N))
+    for r in prange(R):
+        for i in range(N):
+            out[r, i] = np.hypot(pos[r, i, 0] - sx, pos[r, i, 1] - sy)
+    return out
 
 
 def sense(pos_m: np.ndarray, spill_m: np.ndarray, sigma_m: float, rng: BatchRng) -> np.ndarray:

@@ -1,0 +1,82 @@
+"""The cellular base-station exchange, compiled: each asking agent inquires k distinct random
+other present agents (Floyd's sampling), 4 transmissions per inquiry."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from mavswarm.core.sampling import floyd_pick
+
+TX_PER_BS_INQUIRY = 4
+
+
+@njit(parallel=True, cache=True)
+def bs_exchange(pos, d_hat, present, asking, k_run, u_pick, u_chan, lossy, keep):
+    """Run r's asking agents inquire k_run[r] others each (all of them if k_run[r] >= the
+    present others; u_pick[r, i, s] drives pick s, otherwise unused); an inquiry delivers
+    if u_chan[r, i, s] < keep (lossy only).
+
+    Returns heard_d (R,N), heard_pos (R,N,2), fresh (R,N), move (R,N), tx (R,).
+    """
+    R, N = d_hat.shape
+    heard_d = np.full((R, N), np.inf)
+    heard_pos = pos.copy()
+    tx = np.zeros(R, dtype=np.int64)
+    for r in prange(R):
+        up = u_pick[r] if u_pick.shape[0] == R else u_pick[0]
+        uc = u_chan[r] if lossy else u_chan[0]
+        tx[r] = _bs_run(pos[r], d_hat[r], present[r], asking[r], k_run[r], up, uc, lossy,
+                        keep, heard_d[r], heard_pos[r])
+    return heard_d, heard_pos, present.copy(), present.copy(), tx
+
+
+@njit(cache=True)
+def _bs_run(pos, d_hat, present, asking, k, u_pick, u_chan, lossy, keep, heard_d, heard_pos):
+    """One run of `bs_exchange`; returns its transmissions."""
+    plist = np.flatnonzero(present)
+    n_p = plist.size
+    pool = n_p - 1
+    k = min(k, pool)
+    if k <= 0:
+        return 0
+    full = k == pool
+    all_ask = True
+    for i in plist:
+        all_ask = all_ask and asking[i]
+    if full and all_ask and not lossy:  # full exchange: the best of the others
+        b1 = b2 = -1
+        for i in plist:
+            if b1 < 0 or d_hat[i] < d_hat[b1]:
+                b1, b2 = i, b1
+            elif b2 < 0 or d_hat[i] < d_hat[b2]:
+                b2 = i
+        for i in plist:
+            j = b2 if i == b1 else b1
+            heard_d[i] = d_hat[j]
+            heard_pos[i, 0], heard_pos[i, 1] = pos[j, 0], pos[j, 1]
+        return TX_PER_BS_INQUIRY * n_p * k
+    mark = np.zeros(pool, dtype=np.bool_)
+    chosen = np.empty(k, dtype=np.int64)
+    inquiries = 0
+    for rank in range(n_p):
+        i = plist[rank]
+        if not asking[i]:
+            continue
+        inquiries += k
+        best, src = np.inf, -1
+        for s in range(k):
+            m = s if full else floyd_pick(u_pick[i, s], pool, k, s, mark)
+            chosen[s] = m
+            if lossy and not u_chan[i, s] < keep:
+                continue
+            j = plist[m + 1 if m >= rank else m]
+            if d_hat[j] < best:
+                best, src = d_hat[j], j
+        if not full:
+            for s in range(k):
+                mark[chosen[s]] = False
+        if src >= 0:
+            heard_d[i] = best
+            heard_pos[i, 0], heard_pos[i, 1] = pos[src, 0], pos[src, 1]
+    return TX_PER_BS_INQUIRY * inquiries
