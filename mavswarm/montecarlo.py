@@ -14,11 +14,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from mavswarm.alloc import tune_allocator
-from mavswarm.core.metrics import distance_metrics, first_reach
+from mavswarm.core.metrics import first_reach
+from mavswarm.core.observe import observe
 from mavswarm.core.pso import init_swarm
 from mavswarm.core.rng import BatchRng
 from mavswarm.core.step import swarm_round
-from mavswarm.core.world import add_noise, initial_positions, true_distance_m
+from mavswarm.core.world import initial_positions
 from mavswarm.mission import Mission
 
 
@@ -80,8 +81,7 @@ def simulate(
     N, T = mission.agents.count, mission.rounds
     spill, sigma, radius = mission.spill_m, mission.sensor.sigma_m, mission.metrics.arrival_radius_m
     pos = initial_positions(N, mission.size_m, rng)
-    d_true = true_distance_m(pos, spill)
-    d_hat = add_noise(d_true, sigma, rng)
+    d_hat, metrics = observe(pos, spill, sigma, _noise(rng, sigma, N), radius)
     state = init_swarm(pos, d_hat)
     present = np.ones((runs, N), dtype=bool)
     curves = {k: np.zeros((T + 1, runs)) for k in ("mean_m", "median_m", "within")}
@@ -89,7 +89,7 @@ def simulate(
     spent = np.zeros(runs, dtype=np.int64)
     active = np.ones(runs, dtype=bool)
     stopped = np.zeros(runs, dtype=bool)
-    _record(curves, 0, distance_metrics(d_true, radius))
+    _record(curves, 0, metrics)
     if on_positions is not None:
         on_positions(0, pos)
     for t in range(1, T + 1):
@@ -100,11 +100,10 @@ def simulate(
         state, pos = out.state, out.target_m
         stopped |= active & ~out.executed
         active &= out.executed
-        d_true = true_distance_m(pos, spill)
-        d_hat = add_noise(d_true, sigma, rng)
+        d_hat, metrics = observe(pos, spill, sigma, _noise(rng, sigma, N), radius)
         tx[t] = out.tx
         spent += out.tx
-        _record(curves, t, distance_metrics(d_true, radius))
+        _record(curves, t, metrics)
         if on_positions is not None:
             on_positions(t, pos)
         if on_round is not None:
@@ -114,6 +113,11 @@ def simulate(
     tx_reach = np.where(reach >= 0, cum[np.maximum(reach, 0), np.arange(runs)], -1)
     return SimResult(seed, ids, curves["mean_m"], curves["median_m"], curves["within"], tx,
                      reach, tx_reach, pos, stopped)
+
+
+def _noise(rng: BatchRng, sigma: float, agents: int) -> np.ndarray | None:
+    """Unit sensor noise (R,N) float32 for one round (the world's `add_noise` draws)."""
+    return rng.normal32("sensor", (agents,)) if sigma != 0 else None
 
 
 def _record(curves: dict[str, np.ndarray], t: int, m: dict[str, np.ndarray]) -> None:

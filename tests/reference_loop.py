@@ -21,7 +21,7 @@ class RecordingRng(BatchRng):
 
     def _draw(self, stream, method, shape):
         out = super()._draw(stream, method, shape)
-        self.log[stream].append(out[0].copy())
+        self.log[stream].append(out[0].astype(np.float64))
         return out
 
 

@@ -6,19 +6,43 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from mavswarm.core.par import use_parallel
 from mavswarm.core.sampling import floyd_pick
 
 TX_PER_BS_INQUIRY = 4
 
 
-@njit(parallel=True, cache=True)
-def bs_exchange(pos, d_hat, present, asking, k_run, u_pick, u_chan, lossy, keep):
+def bs_exchange(pos: np.ndarray, d_hat: np.ndarray, present: np.ndarray, asking: np.ndarray,
+                k_run: np.ndarray, u_pick: np.ndarray, u_chan: np.ndarray, lossy: bool,
+                keep: float) -> tuple:
     """Run r's asking agents inquire k_run[r] others each (all of them if k_run[r] >= the
     present others; u_pick[r, i, s] drives pick s, otherwise unused); an inquiry delivers
     if u_chan[r, i, s] < keep (lossy only).
 
     Returns heard_d (R,N), heard_pos (R,N,2), fresh (R,N), move (R,N), tx (R,).
     """
+    R, N = d_hat.shape
+    weight = 0.2 * max(int(k_run.max(initial=1)), 1)
+    kernel = _bs_exchange_parallel if use_parallel(R, N, weight) else _bs_exchange_serial
+    return kernel(pos, d_hat, present, asking, k_run, u_pick, u_chan, lossy, keep)
+
+
+@njit(cache=True)
+def _bs_exchange_serial(pos, d_hat, present, asking, k_run, u_pick, u_chan, lossy, keep):
+    R, N = d_hat.shape
+    heard_d = np.full((R, N), np.inf)
+    heard_pos = pos.copy()
+    tx = np.zeros(R, dtype=np.int64)
+    for r in range(R):
+        up = u_pick[r] if u_pick.shape[0] == R else u_pick[0]
+        uc = u_chan[r] if lossy else u_chan[0]
+        tx[r] = _bs_run(pos[r], d_hat[r], present[r], asking[r], k_run[r], up, uc, lossy,
+                        keep, heard_d[r], heard_pos[r])
+    return heard_d, heard_pos, present.copy(), present.copy(), tx
+
+
+@njit(parallel=True, cache=True)
+def _bs_exchange_parallel(pos, d_hat, present, asking, k_run, u_pick, u_chan, lossy, keep):
     R, N = d_hat.shape
     heard_d = np.full((R, N), np.inf)
     heard_pos = pos.copy()

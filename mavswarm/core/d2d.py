@@ -1,16 +1,16 @@
 """The D2D exchange, compiled: each present agent inquires every present j != i within r.
 
-Exact at any size without enumerating pairs. Per run, the present agents go into a cell
-list (square cells of side r / 1.5, so every neighbour lies within 2 cells; the side
-doubles if the swarm's extent would need more than ~4 cells per agent). Agents within a
-cell are sorted by reading and each cell keeps the bounding box of its points. For agent i
-and a cell of the 5 x 5 around its own:
-- the whole box is farther than r: skipped;
-- the whole box is within r ("certain"): all its agents count as inquiries at once, and the
-  best reading heard is the cell's first (the first that arrives, with loss);
-- otherwise its agents are checked one by one.
-A converged swarm therefore costs O(cells), not O(N^2). The box tests use the same
-float64 squared distances as the point tests, so both decide a pair at the radius alike.
+Exact at any size without enumerating pairs. Per run, the present agents go into a
+balanced k-d tree (median splits along the wider side, leaves of <= LEAF_SIZE agents); each
+node keeps the bounding box of its agents and holds them in reading order (one sort, then a
+stable partition per level). For agent i the tree is walked from the root:
+- a node whose box is farther than r is skipped;
+- a node whose box lies wholly within r ("certain"): all its agents count as inquiries at
+  once, and the best reading heard is the node's first (with loss: the first that arrives);
+- a leaf that straddles the radius is checked agent by agent.
+A converged swarm therefore costs O(log N) nodes per agent, not O(N), and a half-clustered
+one stays cheap because the leaves follow the density. Box tests use the same float64
+squared distances as the point tests, so both decide a pair at the radius alike.
 
 Per agent only the best reading heard and the inquiry count are kept (2 transmissions per
 inquiry, exact integers). With loss, inquiry (i, j) of round t arrives if
@@ -22,26 +22,54 @@ pair_uniform(budget key, t, i, j): a uniformly random subset of the right size.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit, prange
 
 from mavswarm.core.channel import keep_probability
+from mavswarm.core.kth import kth_smallest
+from mavswarm.core.par import use_parallel
 from mavswarm.core.rng import pair_uniform
 
 TX_PER_D2D_INQUIRY = 2
 DENSE_MAX_AGENTS = 400
-CELL_PER_RADIUS = 1.5  # r / side: not an integer, so rounding never moves a pair 3 cells apart
+LEAF_SIZE = 16
 
 
-@njit(parallel=True, cache=True)
-def d2d_exchange(pos, d_hat, present, radius, loss, edge_loss, lossy, chan_keys, t, cap,
-                 budget_keys):
+def d2d_exchange(pos: np.ndarray, d_hat: np.ndarray, present: np.ndarray, radius: float,
+                 loss: float, edge_loss: float, lossy: bool, chan_keys: np.ndarray, t: int,
+                 cap: int, budget_keys: np.ndarray) -> tuple:
     """Heard best (R,N) (+inf if none), heard_pos (R,N,2), fresh, move (R,N), tx (R,).
 
     cap < 0: no per-round budget; otherwise at most cap inquiries per run are served.
     """
+    kernel = _d2d_exchange_parallel if use_parallel(*d_hat.shape, 20.0) else \
+        _d2d_exchange_serial
+    order = np.argsort(d_hat, axis=1, kind="stable")  # numpy's sort is far faster than numba's
+    return kernel(pos, d_hat, order, present, radius, loss, edge_loss, lossy, chan_keys, t,
+                  cap, budget_keys)
+
+
+@njit(cache=True)
+def _d2d_exchange_serial(pos, d_hat, order, present, radius, loss, edge_loss, lossy, chan_keys,
+                 t, cap, budget_keys):
+    R, N = d_hat.shape
+    heard_d = np.full((R, N), np.inf)
+    heard_pos = pos.copy()
+    tx = np.zeros(R, dtype=np.int64)
+    for r in range(R):
+        if cap >= 0:
+            inq = _budget_run(pos[r], d_hat[r], present[r], radius, loss, edge_loss, lossy,
+                              chan_keys[r], t, cap, budget_keys[r], heard_d[r], heard_pos[r])
+        else:
+            inq = _tree_run(pos[r], d_hat[r], order[r], present[r], radius, loss, edge_loss,
+                            lossy, chan_keys[r], t, heard_d[r], heard_pos[r])
+        tx[r] = TX_PER_D2D_INQUIRY * inq
+    return heard_d, heard_pos, present.copy(), present.copy(), tx
+
+
+@njit(parallel=True, cache=True)
+def _d2d_exchange_parallel(pos, d_hat, order, present, radius, loss, edge_loss, lossy, chan_keys,
+                 t, cap, budget_keys):
     R, N = d_hat.shape
     heard_d = np.full((R, N), np.inf)
     heard_pos = pos.copy()
@@ -51,112 +79,139 @@ def d2d_exchange(pos, d_hat, present, radius, loss, edge_loss, lossy, chan_keys,
             inq = _budget_run(pos[r], d_hat[r], present[r], radius, loss, edge_loss, lossy,
                               chan_keys[r], t, cap, budget_keys[r], heard_d[r], heard_pos[r])
         else:
-            inq = _cells_run(pos[r], d_hat[r], present[r], radius, loss, edge_loss, lossy,
-                             chan_keys[r], t, heard_d[r], heard_pos[r])
+            inq = _tree_run(pos[r], d_hat[r], order[r], present[r], radius, loss, edge_loss,
+                            lossy, chan_keys[r], t, heard_d[r], heard_pos[r])
         tx[r] = TX_PER_D2D_INQUIRY * inq
     return heard_d, heard_pos, present.copy(), present.copy(), tx
 
 
 @njit(cache=True)
-def _cells_run(pos, d_hat, present, radius, loss, edge_loss, lossy, key, t, heard_d,
-               heard_pos):
-    """One run of the cell search; fills heard_d/heard_pos, returns the inquiries made."""
+def _tree_run(pos, d_hat, order, present, radius, loss, edge_loss, lossy, key, t, heard_d,
+              heard_pos):
+    """One run of the tree search; fills heard_d/heard_pos, returns the inquiries made."""
     N = d_hat.size
-    idx = np.empty(N, dtype=np.int64)
+    perm0 = np.empty(N, dtype=np.int64)
     m = 0
-    x0 = y0 = np.inf
-    x1 = y1 = -np.inf
-    for i in range(N):
-        x, y = pos[i, 0], pos[i, 1]
-        if present[i] and np.isfinite(x) and np.isfinite(y):
-            idx[m] = i
+    for i in order:  # the present agents, ascending in reading
+        if present[i] and np.isfinite(pos[i, 0]) and np.isfinite(pos[i, 1]):
+            perm0[m] = i
             m += 1
-            x0, x1, y0, y1 = min(x0, x), max(x1, x), min(y0, y), max(y1, y)
     if m < 2:
         return 0
-    idx = idx[:m]
-    side = radius / CELL_PER_RADIUS
-    gx, gy = int((x1 - x0) / side) + 1, int((y1 - y0) / side) + 1
-    while gx * gy > 4 * m + 64:
-        side *= 2.0
-        gx, gy = int((x1 - x0) / side) + 1, int((y1 - y0) / side) + 1
-    reach = int(math.floor(radius / side + 1e-9)) + 1
-    ncell = gx * gy
-    cell_of = np.empty(m, dtype=np.int64)
-    count = np.zeros(ncell + 1, dtype=np.int64)
-    for n in range(m):
-        i = idx[n]
-        cx = min(int((pos[i, 0] - x0) / side), gx - 1)
-        cy = min(int((pos[i, 1] - y0) / side), gy - 1)
-        cell_of[n] = cx * gy + cy
-        count[cell_of[n] + 1] += 1
-    start = np.cumsum(count)  # start[c] .. start[c + 1]: cell c's slice of the sorted arrays
-    fill = start[:-1].copy()
-    by_reading = np.argsort(d_hat[idx], kind="mergesort")
-    sx, sy, sd = np.empty(m), np.empty(m), np.empty(m)
-    sid = np.empty(m, dtype=np.int64)
-    for n in by_reading:  # counting sort by cell, stable: each cell ascends in reading
-        c = cell_of[n]
-        k = fill[c]
-        fill[c] += 1
-        i = idx[n]
-        sx[k], sy[k], sd[k], sid[k] = pos[i, 0], pos[i, 1], d_hat[i], i
-    bx0, bx1 = np.full(ncell, np.inf), np.full(ncell, -np.inf)
-    by0, by1 = np.full(ncell, np.inf), np.full(ncell, -np.inf)
-    for c in range(ncell):
-        for k in range(start[c], start[c + 1]):
-            bx0[c], bx1[c] = min(bx0[c], sx[k]), max(bx1[c], sx[k])
-            by0[c], by1[c] = min(by0[c], sy[k]), max(by1[c], sy[k])
+    depth = 0
+    while (m >> depth) > LEAF_SIZE:
+        depth += 1
+    n_nodes = (1 << (depth + 1)) - 1
+    perm = np.empty((depth + 1, m), dtype=np.int64)
+    perm[0] = perm0[:m]
+    lo, hi = np.empty(n_nodes, dtype=np.int64), np.empty(n_nodes, dtype=np.int64)
+    bb = np.empty((n_nodes, 4))  # x0, x1, y0, y1 of each node's points
+    lo[0], hi[0] = 0, m
+    scratch = np.empty(m)
+    for level in range(depth + 1):
+        first = (1 << level) - 1
+        for node in range(first, 2 * first + 1):
+            a, b = lo[node], hi[node]
+            x0 = y0 = np.inf
+            x1 = y1 = -np.inf
+            for k in range(a, b):
+                i = perm[level, k]
+                x0, x1 = min(x0, pos[i, 0]), max(x1, pos[i, 0])
+                y0, y1 = min(y0, pos[i, 1]), max(y1, pos[i, 1])
+            bb[node, 0], bb[node, 1], bb[node, 2], bb[node, 3] = x0, x1, y0, y1
+            if level == depth:
+                continue
+            axis = 0 if x1 - x0 >= y1 - y0 else 1
+            half = (b - a) // 2
+            for k in range(a, b):
+                scratch[k - a] = pos[perm[level, k], axis]
+            split = kth_smallest(scratch[: b - a], half - 1) if half > 0 else -np.inf
+            below = 0
+            for k in range(a, b):
+                below += pos[perm[level, k], axis] < split
+            ties = half - below  # points at the split value that still go left
+            left, right = a, a + half
+            for k in range(a, b):  # stable: both children stay in reading order
+                i = perm[level, k]
+                c = pos[i, axis]
+                if c < split or (c == split and ties > 0):
+                    if c == split:
+                        ties -= 1
+                    perm[level + 1, left] = i
+                    left += 1
+                else:
+                    perm[level + 1, right] = i
+                    right += 1
+            lo[2 * node + 1], hi[2 * node + 1] = a, a + half
+            lo[2 * node + 2], hi[2 * node + 2] = a + half, b
+    slot = np.empty(N, dtype=np.int64)  # where each agent sits in the leaves' order
+    for k in range(m):
+        slot[perm[depth, k]] = k
     r2 = radius * radius
     inquiries = 0
-    for c in range(ncell):
-        cx, cy = c // gy, c % gy
-        for a in range(start[c], start[c + 1]):
-            x, y = sx[a], sy[a]
-            me = sid[a]
-            best, src = np.inf, -1
-            for ox in range(max(cx - reach, 0), min(cx + reach, gx - 1) + 1):
-                for oy in range(max(cy - reach, 0), min(cy + reach, gy - 1) + 1):
-                    b = ox * gy + oy
-                    lo, hi = start[b], start[b + 1]
-                    if lo == hi:
+    stack = np.empty(2 * depth + 2, dtype=np.int64)
+    for q in range(m):
+        me = perm[depth, q]
+        x, y = pos[me, 0], pos[me, 1]
+        best, src = np.inf, -1
+        top = 0
+        stack[0] = 0
+        while top >= 0:
+            node = stack[top]
+            top -= 1
+            nx = max(bb[node, 0] - x, 0.0, x - bb[node, 1])
+            ny = max(bb[node, 2] - y, 0.0, y - bb[node, 3])
+            if nx * nx + ny * ny > r2:
+                continue
+            level = _level(node)
+            a, b = lo[node], hi[node]
+            fx = max(x - bb[node, 0], bb[node, 1] - x)
+            fy = max(y - bb[node, 2], bb[node, 3] - y)
+            if fx * fx + fy * fy <= r2:  # certain: every point of the node is within r
+                inquiries += b - a - (1 if a <= slot[me] < b else 0)
+                for k in range(a, b):
+                    j = perm[level, k]
+                    if j == me:
                         continue
-                    nx = max(bx0[b] - x, 0.0, x - bx1[b])
-                    ny = max(by0[b] - y, 0.0, y - by1[b])
-                    if nx * nx + ny * ny > r2:
-                        continue
-                    fx, fy = max(x - bx0[b], bx1[b] - x), max(y - by0[b], by1[b] - y)
-                    if fx * fx + fy * fy <= r2:  # certain: the whole cell is within r
-                        inquiries += hi - lo - (1 if b == c else 0)
-                        for k in range(lo, hi):
-                            if k == a:
-                                continue
-                            if sd[k] >= best:
-                                break
-                            if lossy:
-                                dx, dy = sx[k] - x, sy[k] - y
-                                keep = keep_probability(loss, edge_loss, dx * dx + dy * dy,
-                                                        radius, 2)
-                                if not pair_uniform(key, t, me, sid[k]) < keep:
-                                    continue
-                            best, src = sd[k], sid[k]
-                            break
-                        continue
-                    for k in range(lo, hi):
-                        if k == a:
+                    if d_hat[j] >= best:
+                        break
+                    if lossy:
+                        dx, dy = pos[j, 0] - x, pos[j, 1] - y
+                        if not pair_uniform(key, t, me, j) < keep_probability(
+                                loss, edge_loss, dx * dx + dy * dy, radius, 2):
                             continue
-                        dx, dy = sx[k] - x, sy[k] - y
-                        d2 = dx * dx + dy * dy
-                        if d2 <= r2:
-                            inquiries += 1
-                            if sd[k] < best and (not lossy or pair_uniform(key, t, me, sid[k])
-                                                 < keep_probability(loss, edge_loss, d2,
-                                                                    radius, 2)):
-                                best, src = sd[k], sid[k]
-            if src >= 0:
-                heard_d[me] = best
-                heard_pos[me, 0], heard_pos[me, 1] = pos[src, 0], pos[src, 1]
+                    best, src = d_hat[j], j
+                    break
+            elif level == depth:
+                for k in range(a, b):
+                    j = perm[level, k]
+                    if j == me:
+                        continue
+                    dx, dy = pos[j, 0] - x, pos[j, 1] - y
+                    d2 = dx * dx + dy * dy
+                    if d2 <= r2:
+                        inquiries += 1
+                        if d_hat[j] < best and (not lossy or pair_uniform(key, t, me, j)
+                                                < keep_probability(loss, edge_loss, d2,
+                                                                   radius, 2)):
+                            best, src = d_hat[j], j
+            else:
+                stack[top + 1] = 2 * node + 2
+                stack[top + 2] = 2 * node + 1
+                top += 2
+        if src >= 0:
+            heard_d[me] = best
+            heard_pos[me, 0], heard_pos[me, 1] = pos[src, 0], pos[src, 1]
     return inquiries
+
+
+@njit(cache=True, inline="always")
+def _level(node: int) -> int:
+    """Depth of a node in the heap layout (root 0, children of k at 2k + 1, 2k + 2)."""
+    level = 0
+    while node >= (1 << (level + 1)) - 1:
+        level += 1
+    return level
 
 
 @njit(cache=True)

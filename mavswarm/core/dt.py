@@ -6,16 +6,39 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from mavswarm.core.par import use_parallel
+
 TX_PER_DT_AGENT = 2
 
 
-@njit(parallel=True, cache=True)
-def dt_exchange(pos, d_hat, rep_d, rep_pos, served, u, lossy, keep):
+def dt_exchange(pos: np.ndarray, d_hat: np.ndarray, rep_d: np.ndarray, rep_pos: np.ndarray,
+                served: np.ndarray, u: np.ndarray, lossy: bool, keep: float) -> tuple:
     """Each served agent uplinks (arrives if u[..., 0] < keep) and is downlinked its move
     (u[..., 1] < keep); every twin knows the best report held after the uplinks.
 
     Returns heard_d (R,N), heard_pos (R,N,2), fresh (R,N), move (R,N), tx (R,).
     """
+    kernel = _dt_exchange_parallel if use_parallel(*d_hat.shape) else _dt_exchange_serial
+    return kernel(pos, d_hat, rep_d, rep_pos, served, u, lossy, keep)
+
+
+@njit(cache=True)
+def _dt_exchange_serial(pos, d_hat, rep_d, rep_pos, served, u, lossy, keep):
+    R, N = rep_d.shape
+    heard_d = np.empty((R, N))
+    heard_pos = np.empty((R, N, 2))
+    fresh = np.empty((R, N), dtype=np.bool_)
+    move = np.empty((R, N), dtype=np.bool_)
+    tx = np.empty(R, dtype=np.int64)
+    for r in range(R):
+        ur = u[r] if lossy else u[0]
+        tx[r] = _dt_run(pos[r], d_hat[r], rep_d[r], rep_pos[r], served[r], ur, lossy, keep,
+                        heard_d[r], heard_pos[r], fresh[r], move[r])
+    return heard_d, heard_pos, fresh, move, tx
+
+
+@njit(parallel=True, cache=True)
+def _dt_exchange_parallel(pos, d_hat, rep_d, rep_pos, served, u, lossy, keep):
     R, N = rep_d.shape
     heard_d = np.empty((R, N))
     heard_pos = np.empty((R, N, 2))

@@ -6,8 +6,9 @@ Metrics read the true spill position; the decision code never calls them.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
+from mavswarm.core.kth import kth_smallest
 from mavswarm.core.world import true_distance_m
 
 NEVER = -1
@@ -34,22 +35,34 @@ def distance_metrics(
     return {"mean_m": mean, "median_m": median, "within": within}
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True)
 def _distance_metrics(d, radius, present):
     R = d.shape[0]
     mean, median, within = np.empty(R), np.empty(R), np.empty(R)
-    for r in prange(R):
-        mean[r], median[r], within[r] = _run_metrics(d[r], radius, present[r])
+    for r in range(R):
+        mean[r], median[r], within[r] = run_metrics(d[r][present[r]], radius)
     return mean, median, within
 
 
 @njit(cache=True)
-def _run_metrics(d, radius, present):
-    """Mean and median over the present agents (NaN if none), fraction of them within."""
-    sel = d[present]
-    if sel.size == 0:
+def run_metrics(d: np.ndarray, radius: float) -> tuple[float, float, float]:
+    """Mean and median of distances d (NaN if empty), fraction within radius; d is reordered."""
+    n = d.size
+    if n == 0:
         return np.nan, np.nan, 0.0
-    return sel.mean(), np.median(sel), np.count_nonzero(sel <= radius) / sel.size
+    total = 0.0
+    inside = 0
+    for x in d:
+        total += x
+        inside += x <= radius
+    k = n // 2
+    hi = kth_smallest(d, k)  # numba's sort is ~15x slower than this on short rows
+    lo = hi
+    if n % 2 == 0:
+        lo = d[0]
+        for j in range(1, k):
+            lo = max(lo, d[j])
+    return total / n, 0.5 * (lo + hi), inside / n
 
 
 def first_reach(within: np.ndarray, fraction: float) -> np.ndarray:

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit, prange
 
+from mavswarm.core.par import use_parallel
 from mavswarm.core.rng import BatchRng
 
 RANDOM_KINDS = ("uniform", "uniform2", "normal")
@@ -87,13 +88,13 @@ def init_swarm(pos_m: np.ndarray, d_hat_m: np.ndarray) -> SwarmState:
 
 
 def draw_coefficients(params: PsoParams, rng: BatchRng, agents: int) -> np.ndarray:
-    """r1, r2 for one round: (R,N,2) scalars per agent [r1, r2], or (R,N,4) for `uniform2`
-    [r1x, r1y, r2x, r2y]."""
+    """r1, r2 for one round, float32: (R,N,2) scalars per agent [r1, r2], or (R,N,4) for
+    `uniform2` [r1x, r1y, r2x, r2y]."""
     if params.random == "uniform":
-        return rng.random("pso", (agents, 2))
+        return rng.random32("pso", (agents, 2))
     if params.random == "uniform2":
-        return rng.random("pso", (agents, 4))
-    return rng.normal("pso", (agents, 2))
+        return rng.random32("pso", (agents, 4))
+    return rng.normal32("pso", (agents, 2))
 
 
 def update(state: SwarmState, pos_m: np.ndarray, d_hat_m: np.ndarray, fresh: np.ndarray,
@@ -109,7 +110,8 @@ def update(state: SwarmState, pos_m: np.ndarray, d_hat_m: np.ndarray, fresh: np.
     """
     width, height = (np.inf, np.inf) if bounds_m is None else (float(bounds_m[0]),
                                                              float(bounds_m[1]))
-    out = _update(pos_m, d_hat_m, state.vel_m, state.best_d_m, state.best_pos_m,
+    kernel = _update_parallel if use_parallel(*d_hat_m.shape) else _update_serial
+    out = kernel(pos_m, d_hat_m, state.vel_m, state.best_d_m, state.best_pos_m,
                   state.nbest_d_m, state.nbest_pos_m, state.report_d_m, state.report_pos_m,
                   fresh, heard_d_m, heard_pos_m, move, executed, r, params.c1, params.c2,
                   params.inertia, params.v_max_m, r.shape[2] == 4, bounds_m is not None,
@@ -119,8 +121,26 @@ def update(state: SwarmState, pos_m: np.ndarray, d_hat_m: np.ndarray, fresh: np.
                       state.t, state.scheme_memory), target
 
 
+@njit(cache=True)
+def _update_serial(pos, d_hat, vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, fresh,
+            heard_d, heard_pos, move, executed, r, c1, c2, w, vmax, per_axis, clamp, width,
+            height):
+    o_vel, o_best_pos, o_nbest_pos = np.empty_like(vel), np.empty_like(best_pos), \
+        np.empty_like(nbest_pos)
+    o_rep_pos, target = np.empty_like(rep_pos), np.empty_like(pos)
+    o_best_d, o_nbest_d, o_rep_d = np.empty_like(best_d), np.empty_like(nbest_d), \
+        np.empty_like(rep_d)
+    for ri in range(d_hat.shape[0]):
+        _update_run(pos[ri], d_hat[ri], vel[ri], best_d[ri], best_pos[ri], nbest_d[ri],
+                    nbest_pos[ri], rep_d[ri], rep_pos[ri], fresh[ri], heard_d[ri],
+                    heard_pos[ri], move[ri], executed[ri], r[ri], c1, c2, w, vmax, per_axis,
+                    clamp, width, height, o_vel[ri], o_best_d[ri], o_best_pos[ri],
+                    o_nbest_d[ri], o_nbest_pos[ri], o_rep_d[ri], o_rep_pos[ri], target[ri])
+    return o_vel, o_best_d, o_best_pos, o_nbest_d, o_nbest_pos, o_rep_d, o_rep_pos, target
+
+
 @njit(parallel=True, cache=True)
-def _update(pos, d_hat, vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, fresh,
+def _update_parallel(pos, d_hat, vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, fresh,
             heard_d, heard_pos, move, executed, r, c1, c2, w, vmax, per_axis, clamp, width,
             height):
     o_vel, o_best_pos, o_nbest_pos = np.empty_like(vel), np.empty_like(best_pos), \
@@ -172,7 +192,7 @@ def _update_run(pos, d_hat, vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, re
                 a2x = a2y = c2 * r[i, 1]
             vx = w * vx0 + a1x * (bx - px) + a2x * (gx - px)
             vy = w * vy0 + a1y * (by - py) + a2y * (gy - py)
-            speed = math.hypot(vx, vy)
+            speed = math.sqrt(vx * vx + vy * vy)  # not hypot (10x slower); metres never overflow
             if speed > vmax:
                 vx, vy = vx * vmax / speed, vy * vmax / speed
             tx, ty = px + vx, py + vy

@@ -73,16 +73,24 @@ class BatchRng:
                 getattr(g, method)(dtype=np.float32, out=row)
             buf = [arr, 0]
             self._bufs[key] = buf
-        out = buf[0][:, buf[1]].astype(np.float64)
+        out = np.ascontiguousarray(buf[0][:, buf[1]])
         buf[1] += 1
         return out
 
     def random(self, stream: str, shape: tuple[int, ...]) -> np.ndarray:
-        """Uniform [0, 1) draws shaped (runs, *shape)."""
-        return self._draw(stream, "random", tuple(int(s) for s in shape))
+        """Uniform [0, 1) draws shaped (runs, *shape), float64."""
+        return self.random32(stream, shape).astype(np.float64)
 
     def normal(self, stream: str, shape: tuple[int, ...]) -> np.ndarray:
-        """Standard normal draws shaped (runs, *shape)."""
+        """Standard normal draws shaped (runs, *shape), float64."""
+        return self.normal32(stream, shape).astype(np.float64)
+
+    def random32(self, stream: str, shape: tuple[int, ...]) -> np.ndarray:
+        """`random` as the float32 values themselves (for the compiled kernels)."""
+        return self._draw(stream, "random", tuple(int(s) for s in shape))
+
+    def normal32(self, stream: str, shape: tuple[int, ...]) -> np.ndarray:
+        """`normal` as the float32 values themselves (for the compiled kernels)."""
         return self._draw(stream, "standard_normal", tuple(int(s) for s in shape))
 
     def pair_keys(self, stream: str) -> np.ndarray:

@@ -40,7 +40,7 @@ from mavswarm.core.scheme_api import (
 
 SCHEMES = ("d2d", "bs", "dt")
 TX_PER_INQUIRY = {"d2d": TX_PER_D2D_INQUIRY, "bs": TX_PER_BS_INQUIRY}
-_NO_DRAWS3 = np.zeros((1, 1, 1))  # stands for draws a kernel does not read
+_NO_DRAWS3 = np.zeros((1, 1, 1), np.float32)  # stands for draws a kernel does not read
 __all__ = ["SCHEMES", "TX_PER_DT_AGENT", "TX_PER_INQUIRY", "Exchange", "RoundView", "Scheme",
            "SchemeConfig", "bs_inquiries_per_agent", "bs_picks", "exchange", "make_scheme",
            "register_scheme", "registered_schemes"]
@@ -111,10 +111,10 @@ class DigitalTwin(Scheme):
         cfg, present = self.config, view.present
         served = present
         if cfg.budget_per_round is not None:
-            served = random_subset(present, rng.random("budget", present.shape[1:]),
+            served = random_subset(present, rng.random32("budget", present.shape[1:]),
                                    cfg.budget_per_round // TX_PER_DT_AGENT)
         lossy = not cfg.channel.lossless
-        u = rng.random("channel", (present.shape[1], 2)) if lossy else _NO_DRAWS3
+        u = rng.random32("channel", (present.shape[1], 2)) if lossy else _NO_DRAWS3
         return _exchange(dt_exchange(view.pos_m, view.d_hat_m, view.report_d_m,
                                      view.report_pos_m, served, u, lossy,
                                      1.0 - cfg.channel.loss))
@@ -141,15 +141,15 @@ class BaseStation(Scheme):
         asking = present
         need = (k_run == 0) & (n_p > 1)
         if cfg.budget_per_round and need.any():  # not one each fits: random agents ask once
-            sub = random_subset(present, rng.random("budget", (N,)),
+            sub = random_subset(present, rng.random32("budget", (N,)),
                                 cfg.budget_per_round // TX_PER_BS_INQUIRY)
             asking = np.where(need[:, None], sub, present)
             k_run = np.where(need, 1, k_run)
         kd = int(k_run.max(initial=0))
         picking = (k_run > 0) & (k_run < n_p - 1)
-        u_pick = rng.random("scheme", (N, kd)) if picking.any() else _NO_DRAWS3
+        u_pick = rng.random32("scheme", (N, kd)) if picking.any() else _NO_DRAWS3
         lossy = not cfg.channel.lossless and kd > 0
-        u_chan = rng.random("channel", (N, kd)) if lossy else _NO_DRAWS3
+        u_chan = rng.random32("channel", (N, kd)) if lossy else _NO_DRAWS3
         keep = (1.0 - cfg.channel.loss) ** TX_PER_BS_INQUIRY
         return _exchange(bs_exchange(view.pos_m, view.d_hat_m, present, asking, k_run,
                                      u_pick, u_chan, lossy, keep))
@@ -162,7 +162,7 @@ def bs_picks(rng: BatchRng, runs: int, agents: int, k: int) -> np.ndarray:
     if k >= N - 1:
         return np.broadcast_to(np.arange(N - 1), (runs, N, N - 1)) + \
             (np.arange(N - 1)[None, None, :] >= np.arange(N)[None, :, None])
-    m = floyd_sample(rng.random("scheme", (N, k)), N - 1)
+    m = floyd_sample(rng.random32("scheme", (N, k)), N - 1)
     return m + (m >= np.arange(N)[None, :, None])
 
 

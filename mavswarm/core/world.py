@@ -24,7 +24,8 @@ def _distance(pos, sx, sy):
     out = np.empty((R, N))
     for r in prange(R):
         for i in range(N):
-            out[r, i] = np.hypot(pos[r, i, 0] - sx, pos[r, i, 1] - sy)
+            dx, dy = pos[r, i, 0] - sx, pos[r, i, 1] - sy
+            out[r, i] = np.sqrt(dx * dx + dy * dy)
     return out
 
 
