@@ -149,41 +149,64 @@ def _tree_run(pos, d_hat, order, present, radius, loss, edge_loss, lossy, key, t
         slot[perm[depth, k]] = k
     r2 = radius * radius
     inquiries = 0
+    cap = 0
+    for leaf in range((1 << depth) - 1, n_nodes):
+        cap = max(cap, hi[leaf] - lo[leaf])
+    best, src = np.empty(cap), np.empty(cap, dtype=np.int64)
     stack = np.empty(2 * depth + 2, dtype=np.int64)
-    for q in range(m):
-        me = perm[depth, q]
-        x, y = pos[me, 0], pos[me, 1]
-        best, src = np.inf, -1
+    stack_level = np.empty(2 * depth + 2, dtype=np.int64)
+    for leaf in range((1 << depth) - 1, n_nodes):  # one walk per leaf of query agents
+        qa, qb = lo[leaf], hi[leaf]
+        best[:] = np.inf
+        src[:] = -1
+        qx0, qx1, qy0, qy1 = bb[leaf, 0], bb[leaf, 1], bb[leaf, 2], bb[leaf, 3]
         top = 0
-        stack[0] = 0
+        stack[0], stack_level[0] = 0, 0
         while top >= 0:
-            node = stack[top]
+            node, level = stack[top], stack_level[top]
             top -= 1
-            nx = max(bb[node, 0] - x, 0.0, x - bb[node, 1])
-            ny = max(bb[node, 2] - y, 0.0, y - bb[node, 3])
+            x0, x1, y0, y1 = bb[node, 0], bb[node, 1], bb[node, 2], bb[node, 3]
+            nx = max(x0 - qx1, 0.0, qx0 - x1)
+            ny = max(y0 - qy1, 0.0, qy0 - y1)
             if nx * nx + ny * ny > r2:
-                continue
-            level = _level(node)
+                continue  # no query agent of the leaf reaches the node
             a, b = lo[node], hi[node]
-            fx = max(x - bb[node, 0], bb[node, 1] - x)
-            fy = max(y - bb[node, 2], bb[node, 3] - y)
-            if fx * fx + fy * fy <= r2:  # certain: every point of the node is within r
-                inquiries += b - a - (1 if a <= slot[me] < b else 0)
-                for k in range(a, b):
-                    j = perm[level, k]
-                    if j == me:
+            fx, fy = max(qx1 - x0, x1 - qx0), max(qy1 - y0, y1 - qy0)
+            whole = fx * fx + fy * fy <= r2
+            if not whole and level < depth:
+                stack[top + 1], stack_level[top + 1] = 2 * node + 2, level + 1
+                stack[top + 2], stack_level[top + 2] = 2 * node + 1, level + 1
+                top += 2
+                continue
+            for q in range(qa, qb):  # the node wholly within r of the leaf, or a leaf pair
+                me = perm[depth, q]
+                x, y = pos[me, 0], pos[me, 1]
+                bq = q - qa
+                certain = whole
+                if not certain:
+                    nx = max(x0 - x, 0.0, x - x1)
+                    ny = max(y0 - y, 0.0, y - y1)
+                    if nx * nx + ny * ny > r2:
                         continue
-                    if d_hat[j] >= best:
-                        break
-                    if lossy:
-                        dx, dy = pos[j, 0] - x, pos[j, 1] - y
-                        if not pair_uniform(key, t, me, j) < keep_probability(
-                                loss, edge_loss, dx * dx + dy * dy, radius, 2):
+                    fx, fy = max(x - x0, x1 - x), max(y - y0, y1 - y)
+                    certain = fx * fx + fy * fy <= r2
+                if certain:  # every agent of the node is within r of this one
+                    inquiries += b - a - (1 if a <= slot[me] < b else 0)
+                    for k in range(a, b):
+                        j = perm[level, k]
+                        if j == me:
                             continue
-                    best, src = d_hat[j], j
-                    break
-            elif level == depth:
-                for k in range(a, b):
+                        if d_hat[j] >= best[bq]:
+                            break
+                        if lossy:
+                            dx, dy = pos[j, 0] - x, pos[j, 1] - y
+                            if not pair_uniform(key, t, me, j) < keep_probability(
+                                    loss, edge_loss, dx * dx + dy * dy, radius, 2):
+                                continue
+                        best[bq], src[bq] = d_hat[j], j
+                        break
+                    continue
+                for k in range(a, b):  # a leaf that straddles the radius: agent by agent
                     j = perm[level, k]
                     if j == me:
                         continue
@@ -191,27 +214,16 @@ def _tree_run(pos, d_hat, order, present, radius, loss, edge_loss, lossy, key, t
                     d2 = dx * dx + dy * dy
                     if d2 <= r2:
                         inquiries += 1
-                        if d_hat[j] < best and (not lossy or pair_uniform(key, t, me, j)
-                                                < keep_probability(loss, edge_loss, d2,
-                                                                   radius, 2)):
-                            best, src = d_hat[j], j
-            else:
-                stack[top + 1] = 2 * node + 2
-                stack[top + 2] = 2 * node + 1
-                top += 2
-        if src >= 0:
-            heard_d[me] = best
-            heard_pos[me, 0], heard_pos[me, 1] = pos[src, 0], pos[src, 1]
+                        if d_hat[j] < best[bq] and (not lossy or pair_uniform(key, t, me, j)
+                                                    < keep_probability(loss, edge_loss, d2,
+                                                                       radius, 2)):
+                            best[bq], src[bq] = d_hat[j], j
+        for q in range(qa, qb):
+            if src[q - qa] >= 0:
+                me, j = perm[depth, q], src[q - qa]
+                heard_d[me] = best[q - qa]
+                heard_pos[me, 0], heard_pos[me, 1] = pos[j, 0], pos[j, 1]
     return inquiries
-
-
-@njit(cache=True, inline="always")
-def _level(node: int) -> int:
-    """Depth of a node in the heap layout (root 0, children of k at 2k + 1, 2k + 2)."""
-    level = 0
-    while node >= (1 << (level + 1)) - 1:
-        level += 1
-    return level
 
 
 @njit(cache=True)
