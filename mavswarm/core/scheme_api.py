@@ -3,7 +3,8 @@
 A scheme decides, each round, who hears whom, which readings reach the decision side, who
 gets a new move, and what it all costs in radio transmissions (lost ones included). It is a
 `Scheme` subclass, named in a mission's `scheme.kind` by its registered name
-(`register_scheme`) or as "package.module:ClassName"; its own parameters are a frozen
+(`register_scheme`, or an installed package's entry point in the group `mavswarm.schemes`)
+or as "package.module:ClassName"; its own parameters are a frozen
 dataclass `Params`, filled and validated from the mission's `scheme.params`. The same class
 serves the offline engine (runs >= 1) and the live twin server (runs = 1).
 """
@@ -128,7 +129,7 @@ def registered_schemes() -> tuple[str, ...]:
 
 def scheme_class(kind: str) -> type[Scheme]:
     """The Scheme class for a registered name or a "package.module:ClassName" path."""
-    cls = _REGISTRY.get(kind)
+    cls = _REGISTRY.get(kind) or _from_entry_point(kind)
     if cls is not None:
         return cls
     allowed = f"one of {', '.join(_REGISTRY)} or 'package.module:ClassName'"
@@ -146,3 +147,18 @@ def scheme_class(kind: str) -> type[Scheme]:
         raise ValueError(f"scheme.kind: {attr!r} in {module_name!r} is not a "
                          f"mavswarm Scheme subclass, got {kind!r}")
     return cls
+
+
+def _from_entry_point(name: object) -> type[Scheme] | None:
+    """A scheme an installed package declares under the entry-point group mavswarm.schemes."""
+    if not isinstance(name, str) or ":" in name:
+        return None
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group="mavswarm.schemes"):
+        if ep.name == name:
+            cls = ep.load()
+            if isinstance(cls, type) and issubclass(cls, Scheme):
+                _REGISTRY[name] = cls
+                return cls
+    return None

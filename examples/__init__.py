@@ -1,0 +1,1 @@
+"""Examples that extend mavswarm from outside the package (see docs/schemes.md)."""
