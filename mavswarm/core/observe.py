@@ -17,40 +17,39 @@ def observe(pos_m: np.ndarray, spill_m: tuple[float, float], sigma_m: float,
     metrics dict of `metrics.distance_metrics` for the true distances."""
     pos_m = np.ascontiguousarray(pos_m, dtype=np.float64)
     R, N = pos_m.shape[:2]
-    e = np.zeros((1, 1), np.float32) if noise is None else noise
+    e = np.zeros((R, N), np.float32) if noise is None else noise
     kernel = _observe_parallel if use_parallel(R, N, 0.5) else _observe_serial
     d_hat, mean, median, within = kernel(pos_m, float(spill_m[0]), float(spill_m[1]),
-                                         float(sigma_m), e, noise is not None, float(radius_m))
+                                         float(sigma_m), e, float(radius_m))
     return d_hat, {"mean_m": mean, "median_m": median, "within": within}
 
 
 @njit(cache=True)
-def _observe_serial(pos, sx, sy, sigma, noise, noisy, radius):
+def _observe_serial(pos, sx, sy, sigma, noise, radius):
     R, N = pos.shape[:2]
     d_hat, d = np.empty((R, N)), np.empty(N)
     mean, median, within = np.empty(R), np.empty(R), np.empty(R)
     for r in range(R):
-        mean[r], median[r], within[r] = _observe_run(pos[r], sx, sy, sigma, noise[r] if noisy
-                                                     else noise[0], noisy, radius, d_hat[r], d)
+        mean[r], median[r], within[r] = _observe_run(pos[r], sx, sy, sigma, noise[r], radius,
+                                                     d_hat[r], d)
     return d_hat, mean, median, within
 
 
 @njit(parallel=True, cache=True)
-def _observe_parallel(pos, sx, sy, sigma, noise, noisy, radius):
+def _observe_parallel(pos, sx, sy, sigma, noise, radius):
     R, N = pos.shape[:2]
     d_hat = np.empty((R, N))
     mean, median, within = np.empty(R), np.empty(R), np.empty(R)
     for r in prange(R):
-        mean[r], median[r], within[r] = _observe_run(pos[r], sx, sy, sigma, noise[r] if noisy
-                                                     else noise[0], noisy, radius, d_hat[r],
-                                                     np.empty(N))
+        mean[r], median[r], within[r] = _observe_run(pos[r], sx, sy, sigma, noise[r], radius,
+                                                     d_hat[r], np.empty(N))
     return d_hat, mean, median, within
 
 
 @njit(cache=True)
-def _observe_run(pos, sx, sy, sigma, noise, noisy, radius, d_hat, d):
+def _observe_run(pos, sx, sy, sigma, noise, radius, d_hat, d):
     for i in range(d.size):
         dx, dy = pos[i, 0] - sx, pos[i, 1] - sy
         d[i] = np.sqrt(dx * dx + dy * dy)
-        d_hat[i] = d[i] + sigma * noise[i] if noisy else d[i]
+        d_hat[i] = d[i] + sigma * noise[i]
     return run_metrics(d, radius)

@@ -110,6 +110,8 @@ def update(state: SwarmState, pos_m: np.ndarray, d_hat_m: np.ndarray, fresh: np.
     """
     width, height = (np.inf, np.inf) if bounds_m is None else (float(bounds_m[0]),
                                                              float(bounds_m[1]))
+    if r.shape[2] == 2:  # one scalar per agent: the same weight on both axes
+        r = r[:, :, [0, 0, 1, 1]]
     kernel = _update_parallel if use_parallel(*d_hat_m.shape) else _update_serial
     out = kernel(pos_m, d_hat_m, state.vel_m, state.best_d_m, state.best_pos_m,
                   state.nbest_d_m, state.nbest_pos_m, state.report_d_m, state.report_pos_m,
@@ -185,11 +187,7 @@ def _update_run(pos, d_hat, vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, re
         vx0, vy0 = vel[i, 0], vel[i, 1]
         if on and move[i]:
             # eq. (1), then |v| <= v_max by rescaling, then eq. (2)
-            if per_axis:
-                a1x, a1y, a2x, a2y = c1 * r[i, 0], c1 * r[i, 1], c2 * r[i, 2], c2 * r[i, 3]
-            else:
-                a1x = a1y = c1 * r[i, 0]
-                a2x = a2y = c2 * r[i, 1]
+            a1x, a1y, a2x, a2y = c1 * r[i, 0], c1 * r[i, 1], c2 * r[i, 2], c2 * r[i, 3]
             vx = w * vx0 + a1x * (bx - px) + a2x * (gx - px)
             vy = w * vy0 + a1y * (by - py) + a2y * (gy - py)
             speed = math.sqrt(vx * vx + vy * vy)  # not hypot (10x slower); metres never overflow

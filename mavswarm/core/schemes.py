@@ -136,8 +136,12 @@ class BaseStation(Scheme):
         """K random inquiries per agent (fewer under a per-round budget)."""
         cfg, present = self.config, view.present
         R, N = present.shape
-        n_p = present.sum(axis=1)
-        k_run = np.array([bs_inquiries_per_agent(cfg, int(n)) for n in n_p], dtype=np.int64)
+        n_p = np.count_nonzero(present, axis=1)
+        k_run = n_p - 1 if cfg.k is None else np.minimum(cfg.k, n_p - 1)
+        if cfg.budget_per_round is not None:  # bs_inquiries_per_agent, per run
+            k_run = np.minimum(k_run, cfg.budget_per_round // (TX_PER_BS_INQUIRY *
+                                                               np.maximum(n_p, 1)))
+        k_run = np.maximum(k_run, 0).astype(np.int64)
         asking = present
         need = (k_run == 0) & (n_p > 1)
         if cfg.budget_per_round and need.any():  # not one each fits: random agents ask once
