@@ -102,14 +102,15 @@ def _brute_d2d(pos, d, present, radius, channel, keys, t):
 LAYOUTS = ["uniform", "clustered", "converged"]
 
 
+@pytest.mark.parametrize("n", [700, 100], ids=["tree", "small"])
 @pytest.mark.parametrize("layout", LAYOUTS)
 @pytest.mark.parametrize("channel", [ChannelConfig(), ChannelConfig(loss=0.3),
                                      ChannelConfig(loss=0.1, d2d_edge_loss=0.8)],
                          ids=["lossless", "loss", "edge-loss"])
-def test_cell_search_matches_pair_enumeration(layout, channel):
-    """The compiled cell list gives every agent exactly the brute-force best and count."""
+def test_cell_search_matches_pair_enumeration(layout, channel, n):
+    """The compiled search (k-d tree; a plain pair loop for small swarms) gives every agent
+    exactly the brute-force best and count."""
     rng = BatchRng(6, 3)
-    n = 700
     if layout == "uniform":
         pos = rng.random("init", (n, 2)) * [640, 600]
     elif layout == "clustered":  # a dense blob plus a sparse field: all three cell cases
@@ -125,7 +126,7 @@ def test_cell_search_matches_pair_enumeration(layout, channel):
     np.testing.assert_array_equal(ex.tx, 2 * inq)
     np.testing.assert_array_equal(ex.heard_d_m, best)
     heard = np.isfinite(best)
-    assert heard.mean() > 0.5
+    assert heard.mean() > (0.5 if n > 100 else 0.2)
     np.testing.assert_array_equal(ex.heard_pos_m[heard],
                                   np.take_along_axis(pos, src[..., None], 1)[heard])
     if layout == "converged":

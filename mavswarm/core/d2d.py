@@ -33,6 +33,7 @@ from mavswarm.core.rng import pair_uniform
 TX_PER_D2D_INQUIRY = 2
 DENSE_MAX_AGENTS = 400
 LEAF_SIZE = 16
+BRUTE_MAX_AGENTS = 128  # below this a plain loop over all pairs beats the tree
 
 
 def d2d_exchange(pos: np.ndarray, d_hat: np.ndarray, present: np.ndarray, radius: float,
@@ -98,6 +99,9 @@ def _tree_run(pos, d_hat, order, present, radius, loss, edge_loss, lossy, key, t
             m += 1
     if m < 2:
         return 0
+    if m <= BRUTE_MAX_AGENTS:
+        return _brute_run(pos, d_hat, perm0[:m], radius, loss, edge_loss, lossy, key, t,
+                          heard_d, heard_pos)
     depth = 0
     while (m >> depth) > LEAF_SIZE:
         depth += 1
@@ -223,6 +227,34 @@ def _tree_run(pos, d_hat, order, present, radius, loss, edge_loss, lossy, key, t
                 me, j = perm[depth, q], src[q - qa]
                 heard_d[me] = best[q - qa]
                 heard_pos[me, 0], heard_pos[me, 1] = pos[j, 0], pos[j, 1]
+    return inquiries
+
+
+@njit(cache=True)
+def _brute_run(pos, d_hat, agents, radius, loss, edge_loss, lossy, key, t, heard_d,
+               heard_pos):
+    """`_tree_run` for small swarms: every pair of the present `agents` (reading order)."""
+    m = agents.size
+    xs, ys = np.empty(m), np.empty(m)
+    for k in range(m):
+        xs[k], ys[k] = pos[agents[k], 0], pos[agents[k], 1]
+    r2 = radius * radius
+    inquiries = 0
+    for q in range(m):
+        x, y = xs[q], ys[q]
+        found = -1
+        for k in range(m):  # ascending in reading: the first delivered is the best
+            dx, dy = xs[k] - x, ys[k] - y
+            d2 = dx * dx + dy * dy
+            if k != q and d2 <= r2:
+                inquiries += 1
+                if found < 0 and (not lossy or pair_uniform(key, t, agents[q], agents[k])
+                                  < keep_probability(loss, edge_loss, d2, radius, 2)):
+                    found = k
+        if found >= 0:
+            me, j = agents[q], agents[found]
+            heard_d[me] = d_hat[j]
+            heard_pos[me, 0], heard_pos[me, 1] = pos[j, 0], pos[j, 1]
     return inquiries
 
 

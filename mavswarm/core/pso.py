@@ -165,38 +165,62 @@ def _update_run(pos, d_hat, vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, re
                 height, o_vel, o_best_d, o_best_pos, o_nbest_d, o_nbest_pos, o_rep_d,
                 o_rep_pos, target):
     """One run of `update` (its arrays without the runs axis)."""
+    if not on:  # the run did not execute: everything holds
+        o_vel[:], o_best_d[:], o_best_pos[:] = vel, best_d, best_pos
+        o_nbest_d[:], o_nbest_pos[:], o_rep_d[:], o_rep_pos[:] = nbest_d, nbest_pos, rep_d, \
+            rep_pos
+        target[:] = pos
+        return
+    _tell_run(pos, d_hat, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, fresh,
+              heard_d, heard_pos, o_best_d, o_best_pos, o_nbest_d, o_nbest_pos, o_rep_d,
+              o_rep_pos)
+    _ask_run(pos, vel, o_best_pos, o_nbest_pos, move, r, c1, c2, w, vmax, o_vel, target)
+    if clamp:  # targets on the map; the velocity is what the agent really flies
+        for i in range(d_hat.size):
+            if move[i]:
+                tx = min(max(target[i, 0], 0.0), width)
+                ty = min(max(target[i, 1], 0.0), height)
+                target[i, 0], target[i, 1] = tx, ty
+                o_vel[i, 0], o_vel[i, 1] = tx - pos[i, 0], ty - pos[i, 1]
+
+
+@njit(cache=True)
+def _tell_run(pos, d_hat, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, fresh,
+              heard_d, heard_pos, o_best_d, o_best_pos, o_nbest_d, o_nbest_pos, o_rep_d,
+              o_rep_pos):
+    """Algorithm 1 lines 8-15: reports, own best, neighbourhood best (only ever improve)."""
     for i in range(d_hat.size):
         px, py, d = pos[i, 0], pos[i, 1], d_hat[i]
-        f = on and fresh[i]
-        # lines 8-15: reports, own best, neighbourhood best (bests only ever improve)
-        if f:
-            o_rep_d[i], o_rep_pos[i, 0], o_rep_pos[i, 1] = d, px, py
-        else:
-            o_rep_d[i], o_rep_pos[i, 0], o_rep_pos[i, 1] = rep_d[i], rep_pos[i, 0], rep_pos[i, 1]
-        if f and d < best_d[i]:
-            bd, bx, by = d, px, py
-        else:
-            bd, bx, by = best_d[i], best_pos[i, 0], best_pos[i, 1]
-        hd = heard_d[i] if on else np.inf
-        if hd < nbest_d[i]:
-            gd, gx, gy = hd, heard_pos[i, 0], heard_pos[i, 1]
-        else:
-            gd, gx, gy = nbest_d[i], nbest_pos[i, 0], nbest_pos[i, 1]
-        o_best_d[i], o_best_pos[i, 0], o_best_pos[i, 1] = bd, bx, by
-        o_nbest_d[i], o_nbest_pos[i, 0], o_nbest_pos[i, 1] = gd, gx, gy
+        f = fresh[i]
+        o_rep_d[i] = d if f else rep_d[i]
+        o_rep_pos[i, 0] = px if f else rep_pos[i, 0]
+        o_rep_pos[i, 1] = py if f else rep_pos[i, 1]
+        own = f and d < best_d[i]
+        o_best_d[i] = d if own else best_d[i]
+        o_best_pos[i, 0] = px if own else best_pos[i, 0]
+        o_best_pos[i, 1] = py if own else best_pos[i, 1]
+        hd = heard_d[i]
+        heard = hd < nbest_d[i]
+        o_nbest_d[i] = hd if heard else nbest_d[i]
+        o_nbest_pos[i, 0] = heard_pos[i, 0] if heard else nbest_pos[i, 0]
+        o_nbest_pos[i, 1] = heard_pos[i, 1] if heard else nbest_pos[i, 1]
+
+
+@njit(cache=True)
+def _ask_run(pos, vel, best_pos, nbest_pos, move, r, c1, c2, w, vmax, o_vel, target):
+    """Eq. (1), |v| <= v_max by rescaling, eq. (2); agents that do not move hold."""
+    for i in range(pos.shape[0]):
+        px, py = pos[i, 0], pos[i, 1]
         vx0, vy0 = vel[i, 0], vel[i, 1]
-        if on and move[i]:
-            # eq. (1), then |v| <= v_max by rescaling, then eq. (2)
-            a1x, a1y, a2x, a2y = c1 * r[i, 0], c1 * r[i, 1], c2 * r[i, 2], c2 * r[i, 3]
-            vx = w * vx0 + a1x * (bx - px) + a2x * (gx - px)
-            vy = w * vy0 + a1y * (by - py) + a2y * (gy - py)
-            speed = math.sqrt(vx * vx + vy * vy)  # not hypot (10x slower); metres never overflow
-            if speed > vmax:
-                vx, vy = vx * vmax / speed, vy * vmax / speed
-            tx, ty = px + vx, py + vy
-            if clamp:
-                tx, ty = min(max(tx, 0.0), width), min(max(ty, 0.0), height)
-                vx, vy = tx - px, ty - py
-            o_vel[i, 0], o_vel[i, 1], target[i, 0], target[i, 1] = vx, vy, tx, ty
-        else:
-            o_vel[i, 0], o_vel[i, 1], target[i, 0], target[i, 1] = vx0, vy0, px, py
+        vx = w * vx0 + (c1 * r[i, 0]) * (best_pos[i, 0] - px) + (c2 * r[i, 2]) * \
+            (nbest_pos[i, 0] - px)
+        vy = w * vy0 + (c1 * r[i, 1]) * (best_pos[i, 1] - py) + (c2 * r[i, 3]) * \
+            (nbest_pos[i, 1] - py)
+        speed = math.sqrt(vx * vx + vy * vy)  # not hypot (10x slower); metres never overflow
+        if speed > vmax:
+            vx, vy = vx * vmax / speed, vy * vmax / speed
+        m = move[i]
+        o_vel[i, 0] = vx if m else vx0
+        o_vel[i, 1] = vy if m else vy0
+        target[i, 0] = px + vx if m else px
+        target[i, 1] = py + vy if m else py
