@@ -6,7 +6,9 @@ Metrics read the true spill position; the decision code never calls them.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
+from mavswarm.core.kth import kth_smallest
 from mavswarm.core.world import true_distance_m
 
 NEVER = -1
@@ -26,26 +28,41 @@ def distance_metrics(
     d: np.ndarray, radius_m: float, present: np.ndarray | None = None
 ) -> dict[str, np.ndarray]:
     """`round_metrics` from true distances d (R,N)."""
-    if present is None:
-        return {
-            "mean_m": d.mean(axis=1),
-            "median_m": _median(d),
-            "within": (d <= radius_m).mean(axis=1),
-        }
-    dm = np.where(present, d, np.nan)
-    n = np.maximum(present.sum(axis=1), 1)
-    return {
-        "mean_m": np.nanmean(dm, axis=1),
-        "median_m": np.nanmedian(dm, axis=1),
-        "within": ((d <= radius_m) & present).sum(axis=1) / n,
-    }
+    d = np.ascontiguousarray(d, dtype=np.float64)
+    mask = np.ones(d.shape, dtype=np.bool_) if present is None else \
+        np.ascontiguousarray(present, dtype=np.bool_)
+    mean, median, within = _distance_metrics(d, float(radius_m), mask)
+    return {"mean_m": mean, "median_m": median, "within": within}
 
 
-def _median(d: np.ndarray) -> np.ndarray:
-    """Median along axis 1 by one partition (np.median's generic path is 3x slower here)."""
-    n = d.shape[1]
-    mid = np.partition(d, [(n - 1) // 2, n // 2], axis=1)
-    return 0.5 * (mid[:, (n - 1) // 2] + mid[:, n // 2])
+@njit(cache=True)
+def _distance_metrics(d, radius, present):
+    R = d.shape[0]
+    mean, median, within = np.empty(R), np.empty(R), np.empty(R)
+    for r in range(R):
+        mean[r], median[r], within[r] = run_metrics(d[r][present[r]], radius)
+    return mean, median, within
+
+
+@njit(cache=True)
+def run_metrics(d: np.ndarray, radius: float) -> tuple[float, float, float]:
+    """Mean and median of distances d (NaN if empty), fraction within radius; d is reordered."""
+    n = d.size
+    if n == 0:
+        return np.nan, np.nan, 0.0
+    total = 0.0
+    inside = 0
+    for x in d:
+        total += x
+        inside += x <= radius
+    k = n // 2
+    hi = kth_smallest(d, k)  # numba's sort is ~15x slower than this on short rows
+    lo = hi
+    if n % 2 == 0:
+        lo = d[0]
+        for j in range(1, k):
+            lo = max(lo, d[j])
+    return total / n, 0.5 * (lo + hi), inside / n
 
 
 def first_reach(within: np.ndarray, fraction: float) -> np.ndarray:

@@ -1,22 +1,24 @@
-"""Algorithm 1 of the paper (modified PSO) as pure functions on batched arrays.
+"""Algorithm 1 of the paper (modified PSO) on batched arrays, compiled with numba.
 
 Shapes: R runs, N agents. Positions `(R, N, 2)` in metres, readings `(R, N)` in metres.
 The functions see only what an agent may know (its position, its reading and the readings
 it heard); the true spill position never enters here, only `metrics` reads it.
 
-A round is `tell` (fold in the new reading and what was heard), `draw_coefficients`,
-`ask` (velocity update eq. (1) with the |v| <= v_max rescaling, target eq. (2)), and
-`commit` (keep the new velocity only for agents that really moved).
+A round's PSO part is `update`: fold in the new reading and what was heard (lines 8-15),
+velocity update eq. (1) with the |v| <= v_max rescaling, target eq. (2), and keep the new
+velocity only for agents that really move. `draw_coefficients` makes its r1, r2.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit, prange
 
+from mavswarm.core.par import use_parallel
 from mavswarm.core.rng import BatchRng
-from mavswarm.core.vec import as_complex, as_vec, where_vec
 
 RANDOM_KINDS = ("uniform", "uniform2", "normal")
 
@@ -64,6 +66,8 @@ class SwarmState:
     nbest_pos_m: np.ndarray
     report_d_m: np.ndarray
     report_pos_m: np.ndarray
+    t: int = 0
+    scheme_memory: object = field(default=None, compare=False)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -73,8 +77,8 @@ class SwarmState:
 
 def init_swarm(pos_m: np.ndarray, d_hat_m: np.ndarray) -> SwarmState:
     """Algorithm 1 lines 2-5: bests start at each agent's first reading; v0 = 0."""
-    pos = np.asarray(pos_m, dtype=float)
-    d = np.asarray(d_hat_m, dtype=float)
+    pos = np.ascontiguousarray(pos_m, dtype=float)
+    d = np.ascontiguousarray(d_hat_m, dtype=float)
     return SwarmState(
         vel_m=np.zeros_like(pos),
         best_d_m=d.copy(),
@@ -86,75 +90,140 @@ def init_swarm(pos_m: np.ndarray, d_hat_m: np.ndarray) -> SwarmState:
     )
 
 
-def tell(
-    state: SwarmState,
-    pos_m: np.ndarray,
-    d_hat_m: np.ndarray,
-    fresh: np.ndarray,
-    heard_d_m: np.ndarray,
-    heard_pos_m: np.ndarray,
-) -> SwarmState:
-    """Fold round-t knowledge into the bests (Algorithm 1 lines 8-15).
-
-    fresh (R,N): agents whose own reading d_hat_m reached the decision side this round.
-    heard_d_m (R,N): best reading heard this round (+inf if none), at heard_pos_m (R,N,2).
-    Bests only ever improve; p_g is stored with g (the paper's listing forgets it).
-    """
-    own = fresh & (d_hat_m < state.best_d_m)
-    heard = heard_d_m < state.nbest_d_m
-    return replace(
-        state,
-        best_d_m=np.where(own, d_hat_m, state.best_d_m),
-        best_pos_m=where_vec(own, pos_m, state.best_pos_m),
-        nbest_d_m=np.where(heard, heard_d_m, state.nbest_d_m),
-        nbest_pos_m=where_vec(heard, heard_pos_m, state.nbest_pos_m),
-    )
-
-
-def draw_coefficients(
-    params: PsoParams, rng: BatchRng, agents: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """r1, r2 for one round, each (R,N,1) (scalar per agent) or (R,N,2) for `uniform2`."""
+def draw_coefficients(params: PsoParams, rng: BatchRng, agents: int) -> np.ndarray:
+    """r1, r2 for one round, float32: (R,N,2) scalars per agent [r1, r2], or (R,N,4) for
+    `uniform2` [r1x, r1y, r2x, r2y]."""
     if params.random == "uniform":
-        r = rng.random("pso", (agents, 2))
-        return r[..., 0:1], r[..., 1:2]
+        return rng.random32("pso", (agents, 2))
     if params.random == "uniform2":
-        r = rng.random("pso", (agents, 4))
-        return r[..., 0:2], r[..., 2:4]
-    r = rng.normal("pso", (agents, 2))
-    return r[..., 0:1], r[..., 1:2]
+        return rng.random32("pso", (agents, 4))
+    return rng.normal32("pso", (agents, 2))
 
 
-def ask(
-    state: SwarmState, pos_m: np.ndarray, params: PsoParams, r1: np.ndarray, r2: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (1) with |v| clamped to v_max by rescaling, then eq. (2).
+def update(state: SwarmState, pos_m: np.ndarray, d_hat_m: np.ndarray, fresh: np.ndarray,
+           heard_d_m: np.ndarray, heard_pos_m: np.ndarray, move: np.ndarray,
+           executed: np.ndarray, r: np.ndarray, params: PsoParams,
+           bounds_m: tuple[float, float] | None) -> tuple[SwarmState, np.ndarray]:
+    """One round of Algorithm 1's PSO for runs that `executed` (R,); returns (state, target).
 
-    Returns (vel (R,N,2), target (R,N,2)).
+    fresh (R,N): agents whose reading reached the decision side (their reports and own bests
+    take it); heard_d_m/heard_pos_m: best reading heard (+inf if none) and where; move: who
+    gets a new target (the others hold: target = position, velocity kept); r from
+    `draw_coefficients`; bounds_m = (width, height) clamps targets to the map.
     """
-    if r1.shape[-1] == 1:  # one scalar per agent: 2-D vectors as complex numbers (fast path)
-        zp = as_complex(pos_m)
-        v = as_complex(state.best_pos_m) - zp
-        v *= (params.c1 * r1[..., 0]).astype(np.complex128)
-        t = as_complex(state.nbest_pos_m) - zp
-        t *= (params.c2 * r2[..., 0]).astype(np.complex128)
-        v += t
-        v += as_complex(state.vel_m) if params.inertia == 1 else params.inertia * \
-            as_complex(state.vel_m)
-        scale = np.minimum(1.0, params.v_max_m / np.maximum(np.abs(v), 1e-300))
-        v *= scale.astype(np.complex128)
-        return as_vec(v), as_vec(v + zp)
-    vel = (
-        params.inertia * state.vel_m
-        + params.c1 * r1 * (state.best_pos_m - pos_m)
-        + params.c2 * r2 * (state.nbest_pos_m - pos_m)
-    )
-    speed = np.sqrt(vel[..., 0] ** 2 + vel[..., 1] ** 2)
-    scale = np.minimum(1.0, params.v_max_m / np.maximum(speed, 1e-300))
-    vel *= scale[..., None]
-    return vel, pos_m + vel
+    width, height = (np.inf, np.inf) if bounds_m is None else (float(bounds_m[0]),
+                                                             float(bounds_m[1]))
+    if r.shape[2] == 2:  # one scalar per agent: the same weight on both axes
+        r = r[:, :, [0, 0, 1, 1]]
+    kernel = _update_parallel if use_parallel(*d_hat_m.shape) else _update_serial
+    out = kernel(pos_m, d_hat_m, state.vel_m, state.best_d_m, state.best_pos_m,
+                  state.nbest_d_m, state.nbest_pos_m, state.report_d_m, state.report_pos_m,
+                  fresh, heard_d_m, heard_pos_m, move, executed, r, params.c1, params.c2,
+                  params.inertia, params.v_max_m, r.shape[2] == 4, bounds_m is not None,
+                  width, height)
+    vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, target = out
+    return SwarmState(vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos,
+                      state.t, state.scheme_memory), target
 
 
-def commit(state: SwarmState, vel_m: np.ndarray, moved: np.ndarray) -> SwarmState:
-    """Keep the new velocity where the agent moved; agents that held keep their old one."""
-    return replace(state, vel_m=where_vec(moved, vel_m, state.vel_m))
+@njit(cache=True)
+def _update_serial(pos, d_hat, vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, fresh,
+            heard_d, heard_pos, move, executed, r, c1, c2, w, vmax, per_axis, clamp, width,
+            height):
+    o_vel, o_best_pos, o_nbest_pos = np.empty_like(vel), np.empty_like(best_pos), \
+        np.empty_like(nbest_pos)
+    o_rep_pos, target = np.empty_like(rep_pos), np.empty_like(pos)
+    o_best_d, o_nbest_d, o_rep_d = np.empty_like(best_d), np.empty_like(nbest_d), \
+        np.empty_like(rep_d)
+    for ri in range(d_hat.shape[0]):
+        _update_run(pos[ri], d_hat[ri], vel[ri], best_d[ri], best_pos[ri], nbest_d[ri],
+                    nbest_pos[ri], rep_d[ri], rep_pos[ri], fresh[ri], heard_d[ri],
+                    heard_pos[ri], move[ri], executed[ri], r[ri], c1, c2, w, vmax, per_axis,
+                    clamp, width, height, o_vel[ri], o_best_d[ri], o_best_pos[ri],
+                    o_nbest_d[ri], o_nbest_pos[ri], o_rep_d[ri], o_rep_pos[ri], target[ri])
+    return o_vel, o_best_d, o_best_pos, o_nbest_d, o_nbest_pos, o_rep_d, o_rep_pos, target
+
+
+@njit(parallel=True, cache=True)
+def _update_parallel(pos, d_hat, vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, fresh,
+            heard_d, heard_pos, move, executed, r, c1, c2, w, vmax, per_axis, clamp, width,
+            height):
+    o_vel, o_best_pos, o_nbest_pos = np.empty_like(vel), np.empty_like(best_pos), \
+        np.empty_like(nbest_pos)
+    o_rep_pos, target = np.empty_like(rep_pos), np.empty_like(pos)
+    o_best_d, o_nbest_d, o_rep_d = np.empty_like(best_d), np.empty_like(nbest_d), \
+        np.empty_like(rep_d)
+    for ri in prange(d_hat.shape[0]):
+        _update_run(pos[ri], d_hat[ri], vel[ri], best_d[ri], best_pos[ri], nbest_d[ri],
+                    nbest_pos[ri], rep_d[ri], rep_pos[ri], fresh[ri], heard_d[ri],
+                    heard_pos[ri], move[ri], executed[ri], r[ri], c1, c2, w, vmax, per_axis,
+                    clamp, width, height, o_vel[ri], o_best_d[ri], o_best_pos[ri],
+                    o_nbest_d[ri], o_nbest_pos[ri], o_rep_d[ri], o_rep_pos[ri], target[ri])
+    return o_vel, o_best_d, o_best_pos, o_nbest_d, o_nbest_pos, o_rep_d, o_rep_pos, target
+
+
+@njit(cache=True)
+def _update_run(pos, d_hat, vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, fresh,
+                heard_d, heard_pos, move, on, r, c1, c2, w, vmax, per_axis, clamp, width,
+                height, o_vel, o_best_d, o_best_pos, o_nbest_d, o_nbest_pos, o_rep_d,
+                o_rep_pos, target):
+    """One run of `update` (its arrays without the runs axis)."""
+    if not on:  # the run did not execute: everything holds
+        o_vel[:], o_best_d[:], o_best_pos[:] = vel, best_d, best_pos
+        o_nbest_d[:], o_nbest_pos[:], o_rep_d[:], o_rep_pos[:] = nbest_d, nbest_pos, rep_d, \
+            rep_pos
+        target[:] = pos
+        return
+    _tell_run(pos, d_hat, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, fresh,
+              heard_d, heard_pos, o_best_d, o_best_pos, o_nbest_d, o_nbest_pos, o_rep_d,
+              o_rep_pos)
+    _ask_run(pos, vel, o_best_pos, o_nbest_pos, move, r, c1, c2, w, vmax, o_vel, target)
+    if clamp:  # targets on the map; the velocity is what the agent really flies
+        for i in range(d_hat.size):
+            if move[i]:
+                tx = min(max(target[i, 0], 0.0), width)
+                ty = min(max(target[i, 1], 0.0), height)
+                target[i, 0], target[i, 1] = tx, ty
+                o_vel[i, 0], o_vel[i, 1] = tx - pos[i, 0], ty - pos[i, 1]
+
+
+@njit(cache=True)
+def _tell_run(pos, d_hat, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, fresh,
+              heard_d, heard_pos, o_best_d, o_best_pos, o_nbest_d, o_nbest_pos, o_rep_d,
+              o_rep_pos):
+    """Algorithm 1 lines 8-15: reports, own best, neighbourhood best (only ever improve)."""
+    for i in range(d_hat.size):
+        px, py, d = pos[i, 0], pos[i, 1], d_hat[i]
+        f = fresh[i]
+        o_rep_d[i] = d if f else rep_d[i]
+        o_rep_pos[i, 0] = px if f else rep_pos[i, 0]
+        o_rep_pos[i, 1] = py if f else rep_pos[i, 1]
+        own = f and d < best_d[i]
+        o_best_d[i] = d if own else best_d[i]
+        o_best_pos[i, 0] = px if own else best_pos[i, 0]
+        o_best_pos[i, 1] = py if own else best_pos[i, 1]
+        hd = heard_d[i]
+        heard = hd < nbest_d[i]
+        o_nbest_d[i] = hd if heard else nbest_d[i]
+        o_nbest_pos[i, 0] = heard_pos[i, 0] if heard else nbest_pos[i, 0]
+        o_nbest_pos[i, 1] = heard_pos[i, 1] if heard else nbest_pos[i, 1]
+
+
+@njit(cache=True)
+def _ask_run(pos, vel, best_pos, nbest_pos, move, r, c1, c2, w, vmax, o_vel, target):
+    """Eq. (1), |v| <= v_max by rescaling, eq. (2); agents that do not move hold."""
+    for i in range(pos.shape[0]):
+        px, py = pos[i, 0], pos[i, 1]
+        vx0, vy0 = vel[i, 0], vel[i, 1]
+        vx = w * vx0 + (c1 * r[i, 0]) * (best_pos[i, 0] - px) + (c2 * r[i, 2]) * \
+            (nbest_pos[i, 0] - px)
+        vy = w * vy0 + (c1 * r[i, 1]) * (best_pos[i, 1] - py) + (c2 * r[i, 3]) * \
+            (nbest_pos[i, 1] - py)
+        speed = math.sqrt(vx * vx + vy * vy)  # not hypot (10x slower); metres never overflow
+        if speed > vmax:
+            vx, vy = vx * vmax / speed, vy * vmax / speed
+        m = move[i]
+        o_vel[i, 0] = vx if m else vx0
+        o_vel[i, 1] = vy if m else vy0
+        target[i, 0] = px + vx if m else px
+        target[i, 1] = py + vy if m else py

@@ -1,0 +1,299 @@
+"""The D2D exchange, compiled: each present agent inquires every present j != i within r.
+
+Exact at any size without enumerating pairs. Per run, the present agents go into a
+balanced k-d tree (median splits along the wider side, leaves of <= LEAF_SIZE agents); each
+node keeps the bounding box of its agents and holds them in reading order (one sort, then a
+stable partition per level). For agent i the tree is walked from the root:
+- a node whose box is farther than r is skipped;
+- a node whose box lies wholly within r ("certain"): all its agents count as inquiries at
+  once, and the best reading heard is the node's first (with loss: the first that arrives);
+- a leaf that straddles the radius is checked agent by agent.
+A converged swarm therefore costs O(log N) nodes per agent, not O(N), and a half-clustered
+one stays cheap because the leaves follow the density. Box tests use the same float64
+squared distances as the point tests, so both decide a pair at the radius alike.
+
+Per agent only the best reading heard and the inquiry count are kept (2 transmissions per
+inquiry, exact integers). With loss, inquiry (i, j) of round t arrives if
+pair_uniform(channel key, t, i, j) < P(both legs arrive) (see `channel.keep_probability`),
+a pure function of the pair, so the search may skip pairs that could not improve the best.
+A per-round budget (at most DENSE_MAX_AGENTS agents) serves the inquiries with the smallest
+pair_uniform(budget key, t, i, j): a uniformly random subset of the right size.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from mavswarm.core.channel import keep_probability
+from mavswarm.core.kth import kth_smallest
+from mavswarm.core.par import use_parallel
+from mavswarm.core.rng import pair_uniform
+
+TX_PER_D2D_INQUIRY = 2
+DENSE_MAX_AGENTS = 400
+LEAF_SIZE = 16
+BRUTE_MAX_AGENTS = 128  # below this a plain loop over all pairs beats the tree
+
+
+def d2d_exchange(pos: np.ndarray, d_hat: np.ndarray, present: np.ndarray, radius: float,
+                 loss: float, edge_loss: float, lossy: bool, chan_keys: np.ndarray, t: int,
+                 cap: int, budget_keys: np.ndarray) -> tuple:
+    """Heard best (R,N) (+inf if none), heard_pos (R,N,2), fresh, move (R,N), tx (R,).
+
+    cap < 0: no per-round budget; otherwise at most cap inquiries per run are served.
+    """
+    kernel = _d2d_exchange_parallel if use_parallel(*d_hat.shape, 20.0) else \
+        _d2d_exchange_serial
+    order = np.argsort(d_hat, axis=1, kind="stable")  # numpy's sort is far faster than numba's
+    return kernel(pos, d_hat, order, present, radius, loss, edge_loss, lossy, chan_keys, t,
+                  cap, budget_keys)
+
+
+@njit(cache=True)
+def _d2d_exchange_serial(pos, d_hat, order, present, radius, loss, edge_loss, lossy, chan_keys,
+                 t, cap, budget_keys):
+    R, N = d_hat.shape
+    heard_d = np.full((R, N), np.inf)
+    heard_pos = pos.copy()
+    tx = np.zeros(R, dtype=np.int64)
+    for r in range(R):
+        if cap >= 0:
+            inq = _budget_run(pos[r], d_hat[r], present[r], radius, loss, edge_loss, lossy,
+                              chan_keys[r], t, cap, budget_keys[r], heard_d[r], heard_pos[r])
+        else:
+            inq = _tree_run(pos[r], d_hat[r], order[r], present[r], radius, loss, edge_loss,
+                            lossy, chan_keys[r], t, heard_d[r], heard_pos[r])
+        tx[r] = TX_PER_D2D_INQUIRY * inq
+    return heard_d, heard_pos, present.copy(), present.copy(), tx
+
+
+@njit(parallel=True, cache=True)
+def _d2d_exchange_parallel(pos, d_hat, order, present, radius, loss, edge_loss, lossy, chan_keys,
+                 t, cap, budget_keys):
+    R, N = d_hat.shape
+    heard_d = np.full((R, N), np.inf)
+    heard_pos = pos.copy()
+    tx = np.zeros(R, dtype=np.int64)
+    for r in prange(R):
+        if cap >= 0:
+            inq = _budget_run(pos[r], d_hat[r], present[r], radius, loss, edge_loss, lossy,
+                              chan_keys[r], t, cap, budget_keys[r], heard_d[r], heard_pos[r])
+        else:
+            inq = _tree_run(pos[r], d_hat[r], order[r], present[r], radius, loss, edge_loss,
+                            lossy, chan_keys[r], t, heard_d[r], heard_pos[r])
+        tx[r] = TX_PER_D2D_INQUIRY * inq
+    return heard_d, heard_pos, present.copy(), present.copy(), tx
+
+
+@njit(cache=True)
+def _tree_run(pos, d_hat, order, present, radius, loss, edge_loss, lossy, key, t, heard_d,
+              heard_pos):
+    """One run of the tree search; fills heard_d/heard_pos, returns the inquiries made."""
+    N = d_hat.size
+    perm0 = np.empty(N, dtype=np.int64)
+    m = 0
+    for i in order:  # the present agents, ascending in reading
+        if present[i] and np.isfinite(pos[i, 0]) and np.isfinite(pos[i, 1]):
+            perm0[m] = i
+            m += 1
+    if m < 2:
+        return 0
+    if m <= BRUTE_MAX_AGENTS:
+        return _brute_run(pos, d_hat, perm0[:m], radius, loss, edge_loss, lossy, key, t,
+                          heard_d, heard_pos)
+    depth = 0
+    while (m >> depth) > LEAF_SIZE:
+        depth += 1
+    n_nodes = (1 << (depth + 1)) - 1
+    perm = np.empty((depth + 1, m), dtype=np.int64)
+    perm[0] = perm0[:m]
+    lo, hi = np.empty(n_nodes, dtype=np.int64), np.empty(n_nodes, dtype=np.int64)
+    bb = np.empty((n_nodes, 4))  # x0, x1, y0, y1 of each node's points
+    lo[0], hi[0] = 0, m
+    scratch = np.empty(m)
+    for level in range(depth + 1):
+        first = (1 << level) - 1
+        for node in range(first, 2 * first + 1):
+            a, b = lo[node], hi[node]
+            x0 = y0 = np.inf
+            x1 = y1 = -np.inf
+            for k in range(a, b):
+                i = perm[level, k]
+                x0, x1 = min(x0, pos[i, 0]), max(x1, pos[i, 0])
+                y0, y1 = min(y0, pos[i, 1]), max(y1, pos[i, 1])
+            bb[node, 0], bb[node, 1], bb[node, 2], bb[node, 3] = x0, x1, y0, y1
+            if level == depth:
+                continue
+            axis = 0 if x1 - x0 >= y1 - y0 else 1
+            half = (b - a) // 2
+            for k in range(a, b):
+                scratch[k - a] = pos[perm[level, k], axis]
+            split = kth_smallest(scratch[: b - a], half - 1) if half > 0 else -np.inf
+            below = 0
+            for k in range(a, b):
+                below += pos[perm[level, k], axis] < split
+            ties = half - below  # points at the split value that still go left
+            left, right = a, a + half
+            for k in range(a, b):  # stable: both children stay in reading order
+                i = perm[level, k]
+                c = pos[i, axis]
+                if c < split or (c == split and ties > 0):
+                    if c == split:
+                        ties -= 1
+                    perm[level + 1, left] = i
+                    left += 1
+                else:
+                    perm[level + 1, right] = i
+                    right += 1
+            lo[2 * node + 1], hi[2 * node + 1] = a, a + half
+            lo[2 * node + 2], hi[2 * node + 2] = a + half, b
+    slot = np.empty(N, dtype=np.int64)  # where each agent sits in the leaves' order
+    for k in range(m):
+        slot[perm[depth, k]] = k
+    r2 = radius * radius
+    inquiries = 0
+    cap = 0
+    for leaf in range((1 << depth) - 1, n_nodes):
+        cap = max(cap, hi[leaf] - lo[leaf])
+    best, src = np.empty(cap), np.empty(cap, dtype=np.int64)
+    stack = np.empty(2 * depth + 2, dtype=np.int64)
+    stack_level = np.empty(2 * depth + 2, dtype=np.int64)
+    for leaf in range((1 << depth) - 1, n_nodes):  # one walk per leaf of query agents
+        qa, qb = lo[leaf], hi[leaf]
+        best[:] = np.inf
+        src[:] = -1
+        qx0, qx1, qy0, qy1 = bb[leaf, 0], bb[leaf, 1], bb[leaf, 2], bb[leaf, 3]
+        top = 0
+        stack[0], stack_level[0] = 0, 0
+        while top >= 0:
+            node, level = stack[top], stack_level[top]
+            top -= 1
+            x0, x1, y0, y1 = bb[node, 0], bb[node, 1], bb[node, 2], bb[node, 3]
+            nx = max(x0 - qx1, 0.0, qx0 - x1)
+            ny = max(y0 - qy1, 0.0, qy0 - y1)
+            if nx * nx + ny * ny > r2:
+                continue  # no query agent of the leaf reaches the node
+            a, b = lo[node], hi[node]
+            fx, fy = max(qx1 - x0, x1 - qx0), max(qy1 - y0, y1 - qy0)
+            whole = fx * fx + fy * fy <= r2
+            if not whole and level < depth:
+                stack[top + 1], stack_level[top + 1] = 2 * node + 2, level + 1
+                stack[top + 2], stack_level[top + 2] = 2 * node + 1, level + 1
+                top += 2
+                continue
+            for q in range(qa, qb):  # the node wholly within r of the leaf, or a leaf pair
+                me = perm[depth, q]
+                x, y = pos[me, 0], pos[me, 1]
+                bq = q - qa
+                certain = whole
+                if not certain:
+                    nx = max(x0 - x, 0.0, x - x1)
+                    ny = max(y0 - y, 0.0, y - y1)
+                    if nx * nx + ny * ny > r2:
+                        continue
+                    fx, fy = max(x - x0, x1 - x), max(y - y0, y1 - y)
+                    certain = fx * fx + fy * fy <= r2
+                if certain:  # every agent of the node is within r of this one
+                    inquiries += b - a - (1 if a <= slot[me] < b else 0)
+                    for k in range(a, b):
+                        j = perm[level, k]
+                        if j == me:
+                            continue
+                        if d_hat[j] >= best[bq]:
+                            break
+                        if lossy:
+                            dx, dy = pos[j, 0] - x, pos[j, 1] - y
+                            if not pair_uniform(key, t, me, j) < keep_probability(
+                                    loss, edge_loss, dx * dx + dy * dy, radius, 2):
+                                continue
+                        best[bq], src[bq] = d_hat[j], j
+                        break
+                    continue
+                for k in range(a, b):  # a leaf that straddles the radius: agent by agent
+                    j = perm[level, k]
+                    if j == me:
+                        continue
+                    dx, dy = pos[j, 0] - x, pos[j, 1] - y
+                    d2 = dx * dx + dy * dy
+                    if d2 <= r2:
+                        inquiries += 1
+                        if d_hat[j] < best[bq] and (not lossy or pair_uniform(key, t, me, j)
+                                                    < keep_probability(loss, edge_loss, d2,
+                                                                       radius, 2)):
+                            best[bq], src[bq] = d_hat[j], j
+        for q in range(qa, qb):
+            if src[q - qa] >= 0:
+                me, j = perm[depth, q], src[q - qa]
+                heard_d[me] = best[q - qa]
+                heard_pos[me, 0], heard_pos[me, 1] = pos[j, 0], pos[j, 1]
+    return inquiries
+
+
+@njit(cache=True)
+def _brute_run(pos, d_hat, agents, radius, loss, edge_loss, lossy, key, t, heard_d,
+               heard_pos):
+    """`_tree_run` for small swarms: every pair of the present `agents` (reading order)."""
+    m = agents.size
+    xs, ys = np.empty(m), np.empty(m)
+    for k in range(m):
+        xs[k], ys[k] = pos[agents[k], 0], pos[agents[k], 1]
+    r2 = radius * radius
+    inquiries = 0
+    for q in range(m):
+        x, y = xs[q], ys[q]
+        found = -1
+        for k in range(m):  # ascending in reading: the first delivered is the best
+            dx, dy = xs[k] - x, ys[k] - y
+            d2 = dx * dx + dy * dy
+            if k != q and d2 <= r2:
+                inquiries += 1
+                if found < 0 and (not lossy or pair_uniform(key, t, agents[q], agents[k])
+                                  < keep_probability(loss, edge_loss, d2, radius, 2)):
+                    found = k
+        if found >= 0:
+            me, j = agents[q], agents[found]
+            heard_d[me] = d_hat[j]
+            heard_pos[me, 0], heard_pos[me, 1] = pos[j, 0], pos[j, 1]
+    return inquiries
+
+
+@njit(cache=True)
+def _budget_run(pos, d_hat, present, radius, loss, edge_loss, lossy, key, t, cap,
+                budget_key, heard_d, heard_pos):
+    """One run with a per-round budget: every pair within r, at most `cap` of them served."""
+    N = d_hat.size
+    r2 = radius * radius
+    n_pairs = 0
+    for i in range(N):
+        for j in range(N):
+            if i != j and present[i] and present[j]:
+                dx, dy = pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1]
+                if dx * dx + dy * dy <= r2:
+                    n_pairs += 1
+    pi = np.empty(n_pairs, dtype=np.int64)
+    pj = np.empty(n_pairs, dtype=np.int64)
+    keys = np.empty(n_pairs)
+    n = 0
+    for i in range(N):
+        for j in range(N):
+            if i != j and present[i] and present[j]:
+                dx, dy = pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1]
+                if dx * dx + dy * dy <= r2:
+                    pi[n], pj[n] = i, j
+                    keys[n] = pair_uniform(budget_key, t, i, j)
+                    n += 1
+    served = np.arange(n_pairs)
+    if n_pairs > cap:
+        served = np.argsort(keys, kind="mergesort")[:cap]
+    for n in served:
+        i, j = pi[n], pj[n]
+        if lossy:
+            dx, dy = pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1]
+            if not pair_uniform(key, t, i, j) < keep_probability(loss, edge_loss,
+                                                                 dx * dx + dy * dy, radius, 2):
+                continue
+        if d_hat[j] < heard_d[i]:
+            heard_d[i] = d_hat[j]
+            heard_pos[i, 0], heard_pos[i, 1] = pos[j, 0], pos[j, 1]
+    return served.size
