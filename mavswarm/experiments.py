@@ -8,12 +8,12 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from mavswarm.core.channel import ChannelConfig
 from mavswarm.mission import AgentsSpec, MetricsSpec, Mission
 from mavswarm.montecarlo import SimResult, simulate
-from mavswarm.report import atomic_dir, median_or_never, pyplot, write_csv, write_json
+from mavswarm.progress import Progress
+from mavswarm.report import atomic_dir, median_or_never, target_tag, write_csv, write_json
 
 
 @dataclass(frozen=True)
@@ -87,24 +87,26 @@ EXPERIMENTS: dict[str, tuple[Callable[[], list[Setting]], int]] = {
 def run_experiment(name: str, out: Path, runs: int | None = None, seed: int = 0,
                    progress: bool = True) -> dict:
     """Run experiment `name` into folder `out`; return its summary."""
+    from mavswarm.plots import redraw
+
     make, default_runs = EXPERIMENTS[name]
     settings = make()
     runs = default_runs if runs is None else runs
     with atomic_dir(out) as tmp:
         results = _run_all(settings, runs, seed, progress)
         summary = _write_outputs(tmp, name, settings, results, runs, seed)
-        PLOTS[name](tmp, settings, results)
+        redraw(tmp)
     return summary
 
 
 def _run_all(settings: list[Setting], runs: int, seed: int, progress: bool) -> list[SimResult]:
     total = sum(s.mission.rounds for s in settings)
     results = []
-    with tqdm(total=total, unit="round", disable=not progress, desc="settings") as bar:
+    with Progress(total, f"{len(settings)} settings", enabled=progress) as bar:
         for s in settings:
-            bar.set_postfix_str(s.group + " " + s.label)
+            status = s.group + " " + s.label
             results.append(simulate(s.mission, runs=runs, seed=seed,
-                                    on_round=lambda _: bar.update()))
+                                    on_round=lambda _, st=status: bar.update(status=st)))
     return results
 
 
@@ -116,8 +118,9 @@ def setting_row(s: Setting, r: SimResult) -> list[object]:
             int(np.median(r.cum_tx[-1]))]
 
 
+TAG = target_tag(BASE.metrics.fraction)  # every experiment scores BASE's target fraction
 SUMMARY_HEADER = ["group", "setting", "x", "final_mean_distance_m", "final_fraction_within",
-                  "median_rounds_to_90pct", "median_tx_to_90pct", "runs_reaching_90pct",
+                  f"median_rounds_to_{TAG}", f"median_tx_to_{TAG}", f"runs_reaching_{TAG}",
                   "median_total_tx"]
 
 
@@ -137,6 +140,7 @@ def _write_outputs(tmp: Path, name: str, settings: list[Setting], results: list[
               curve_rows)
     summary = {
         "experiment": name, "runs": runs, "seed": seed,
+        "fraction": BASE.metrics.fraction, "arrival_radius_m": BASE.metrics.arrival_radius_m,
         "seeding": "run r uses SeedSequence(seed, spawn_key=(r, stream, shape)); runs 0..runs-1",
         "settings": [{"group": s.group, "label": s.label,
                       "scheme": dataclasses.asdict(s.mission.scheme),
@@ -146,70 +150,3 @@ def _write_outputs(tmp: Path, name: str, settings: list[Setting], results: list[
     }
     write_json(tmp / "summary.json", summary)
     return summary
-
-
-def _curve_panels(path: Path, settings, results, groups, x_of, xlabel, title, logx=False) -> None:
-    plt = pyplot()
-    fig, axes = plt.subplots(1, len(groups), figsize=(5.5 * len(groups), 4.2), sharey=True,
-                             sharex=True, squeeze=False)
-    for ax, group in zip(axes[0], groups, strict=True):
-        for s, r in zip(settings, results, strict=True):
-            if s.group in group:
-                style = "--" if s.group == "DT" and group != ("DT",) else "-"
-                x, y = x_of(r), r.mean_m.mean(axis=1)
-                keep = x > 0 if logx else slice(None)  # a log axis starts after round 0
-                ax.plot(x[keep], y[keep], style, label=s.label)
-        ax.set_title(" / ".join(group))
-        ax.set_xlabel(xlabel)
-        ax.set_yscale("log")
-        if logx:
-            ax.set_xscale("log")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
-    axes[0][0].set_ylabel("mean distance to spill (m)")
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def _plot_d2d_vs_bs(tmp: Path, settings, results) -> None:
-    def rounds(r):
-        return np.arange(r.mean_m.shape[0])
-    _curve_panels(tmp / "d2d_vs_bs.png", settings, results, [("D2D", "DT"), ("BS", "DT")],
-                  rounds, "round", "Convergence of Alg. 1 by networking scheme (50 agents)")
-
-
-def _plot_bs_vs_dt(tmp: Path, settings, results) -> None:
-    def tx(r):
-        return r.cum_tx.mean(axis=1)
-    for kind in ("total", "per round"):
-        _curve_panels(tmp / f"comparison_bs_dt_{kind.replace(' ', '_')}.png", settings, results,
-                      [(f"{kind}: BS",), (f"{kind}: DT",)], tx, "radio transmissions used",
-                      f"BS vs DT, budget 1000 transmissions ({kind})", logx=True)
-
-
-def _plot_loss(tmp: Path, settings, results) -> None:
-    plt = pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    for group in ("DT", "BS K=1", "D2D r=200 m"):
-        xs = [s.x for s in settings if s.group == group]
-        rs = [r for s, r in zip(settings, results, strict=True) if s.group == group]
-        rounds = [median_or_never(r.rounds_to_target) for r in rs]
-        txs = [median_or_never(r.tx_to_target) for r in rs]
-        axes[0].plot(xs, [np.nan if v is None else v for v in rounds], "o-", label=group)
-        axes[1].plot(xs, [np.nan if v is None else v for v in txs], "o-", label=group)
-    axes[0].set_ylabel("median rounds until 90% within 10 m")
-    axes[1].set_ylabel("median transmissions until 90% within 10 m")
-    axes[1].set_yscale("log")
-    for ax in axes:
-        ax.set_xlabel("per-transmission loss probability")
-        ax.grid(True, alpha=0.3)
-        ax.legend()
-    fig.suptitle("Lossy links: DT vs BS vs D2D (50 agents; missing point = never)")
-    fig.tight_layout()
-    fig.savefig(tmp / "loss.png", dpi=120)
-    plt.close(fig)
-
-
-PLOTS = {"d2d-vs-bs": _plot_d2d_vs_bs, "bs-vs-dt": _plot_bs_vs_dt, "loss": _plot_loss}

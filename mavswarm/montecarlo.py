@@ -34,6 +34,8 @@ class SimResult:
     rounds_to_target: np.ndarray
     tx_to_target: np.ndarray
     final_pos_m: np.ndarray
+    trajectories_m: np.ndarray | None = None  # (T+1, K, N, 2) float32: the first K runs
+    last_round: np.ndarray | None = None  # (R,) the last round each run executed
 
     @property
     def cum_tx(self) -> np.ndarray:
@@ -47,8 +49,13 @@ def simulate(
     seed: int | None = None,
     run_offset: int = 0,
     on_round: Callable[[int], None] | None = None,
+    keep_trajectories: int = 0,
 ) -> SimResult:
-    """Run `runs` Monte-Carlo runs (indices run_offset...) of `mission` with `seed`."""
+    """Run `runs` Monte-Carlo runs (indices run_offset...) of `mission` with `seed`.
+
+    `keep_trajectories` K: also keep every position of the first K runs (memory
+    (T+1) * K * N * 2 float32, independent of the number of runs).
+    """
     tune_allocator()
     runs = mission.runs if runs is None else runs
     seed = mission.seed if seed is None else seed
@@ -66,6 +73,11 @@ def simulate(
     spent = np.zeros(runs, dtype=np.int64)
     active = np.ones(runs, dtype=bool)
     _record(curves, 0, distance_metrics(d_true, radius))
+    keep = min(max(keep_trajectories, 0), runs)
+    traj = np.full((T + 1, keep, N, 2), np.nan, dtype=np.float32) if keep else None
+    last_round = np.full(runs, T, dtype=np.int64)
+    if traj is not None:
+        traj[0] = pos[:keep]
     for t in range(1, T + 1):
         if mission.metrics.stop_at_fraction:
             active &= curves["within"][t - 1] < mission.metrics.fraction
@@ -73,6 +85,9 @@ def simulate(
                           active=active)
         state, pos = out.state, out.target_m
         active &= out.executed
+        last_round = np.where(~active & (last_round == T), t - 1, last_round)
+        if traj is not None:
+            traj[t] = pos[:keep]
         d_true = true_distance_m(pos, spill)
         d_hat = add_noise(d_true, sigma, rng)
         tx[t] = out.tx
@@ -84,7 +99,7 @@ def simulate(
     cum = np.cumsum(tx, axis=0)
     tx_reach = np.where(reach >= 0, cum[np.maximum(reach, 0), np.arange(runs)], -1)
     return SimResult(seed, ids, curves["mean_m"], curves["median_m"], curves["within"], tx,
-                     reach, tx_reach, pos)
+                     reach, tx_reach, pos, traj, last_round)
 
 
 def _record(curves: dict[str, np.ndarray], t: int, m: dict[str, np.ndarray]) -> None:

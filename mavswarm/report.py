@@ -86,3 +86,8 @@ def pyplot() -> types.ModuleType:
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def target_tag(fraction: float) -> str:
+    """The target fraction as a column-name suffix: 0.9 -> '90pct', 0.925 -> '92_5pct'."""
+    return f"{round(fraction * 100, 6):g}".replace(".", "_") + "pct"

@@ -86,35 +86,40 @@ def add_emulate_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument
     g("--count", type=_positive(int), default=1, help="number of vehicles (default 1)")
     g("--origin", type=_floats(3, "lat,lon,alt"), default=(47.397742, 8.545594, 488.0),
-      help="mission frame origin lat,lon,alt (deg, deg, m AMSL)")
+      help="mission frame origin lat,lon,alt (deg, deg, m AMSL) (default 47.397742,8.545594,488)")
     g("--speed-factor", type=_positive(float), default=1.0,
       help="simulated seconds per wall second, like PX4_SIM_SPEED_FACTOR (default 1)")
-    g("--lockstep", action="store_true", help="run as fast as the CPU allows")
+    g("--lockstep", action="store_true",
+      help="run as fast as the CPU allows (default: off, paced by --speed-factor)")
     g("--base-port", type=_port, default=14540, help="vehicle i sends to P + i (default 14540)")
     g("--listen-base-port", type=_port, default=None,
       help="vehicle i listens on L + i (default base port + 40)")
     dest = parser.add_mutually_exclusive_group().add_argument
-    dest("--udpin", action="store_true", help="answer whoever talks to a vehicle (no fixed dest)")
+    dest("--udpin", action="store_true",
+         help="answer whoever talks to a vehicle (no fixed dest; default: off)")
     dest("--gcs-port", type=_port, default=None,
          help="every vehicle sends to this one port, as PX4's GCS link sends to 14550 "
-              "(QGroundControl: --gcs-port 14550)")
+              "(QGroundControl: --gcs-port 14550; default: none, vehicle i sends to P + i)")
     g("--host", default="127.0.0.1", help="address vehicles send to (default 127.0.0.1)")
     g("--bind-host", default=None, help="address to bind (default: --host; 0.0.0.0 = all)")
     g("--seed", type=int, default=0, help="seed of sensor and GPS noise (default 0)")
     g("--control-port", type=_port, default=None,
-      help="UDP control socket on 127.0.0.1 for fault injection (see sim_backend.control)")
+      help="UDP control socket on 127.0.0.1 for fault injection (see sim_backend.control; "
+           "default: none)")
     g("--spill", type=_floats(2, "north,east"), default=(300.0, 400.0),
-      help="spill position north,east (m from origin)")
-    g("--sigma", type=float, default=1.0, help="sensor distance noise sigma (m)")
-    g("--sensor-rate", type=float, default=1.0, help="CHEM reading rate (Hz, sim time)")
-    g("--gps-noise", type=float, default=0.0, help="GPS position noise sigma (m)")
-    g("--layout", choices=("grid", "random"), default="grid", help="home layout")
-    g("--spacing", type=float, default=5.0, help="grid spacing of homes (m)")
-    g("--signing-key", type=_key, default=None, help="MAVLink 2 signing key (64 hex digits)")
+      help="spill position north,east (m from origin) (default 300,400)")
+    g("--sigma", type=float, default=1.0, help="sensor distance noise sigma (m) (default 1)")
+    g("--sensor-rate", type=float, default=1.0, help="CHEM reading rate (Hz, sim time) (default 1)")
+    g("--gps-noise", type=float, default=0.0, help="GPS position noise sigma (m) (default 0)")
+    g("--layout", choices=("grid", "random"), default="grid", help="home layout (default grid)")
+    g("--spacing", type=float, default=5.0, help="grid spacing of homes (m) (default 5)")
+    g("--signing-key", type=_key, default=None,
+      help="MAVLink 2 signing key (64 hex digits; default: none, unsigned)")
     g("--datalink-loss-action", type=int, choices=(0, 1, 2, 3), default=0,
-      help="NAV_DLL_ACT: 0 off (PX4 SITL default), 1 hold, 2 RTL, 3 land")
+      help="NAV_DLL_ACT: 0 off (PX4 SITL default), 1 hold, 2 RTL, 3 land (default 0)")
     g("--stream-rate", type=_stream_rate, action="append", default=[], metavar="NAME=HZ",
-      help="default rate of a stream, e.g. VFR_HUD=4 or ATTITUDE=0 (repeatable)")
+      help="default rate of a stream, e.g. VFR_HUD=4 or ATTITUDE=0 (repeatable; default: "
+      "PX4's rates)")
     g("--duration", type=_positive(float), default=None,
       help="stop after this many wall seconds (default: run until SIGINT/SIGTERM)")
 

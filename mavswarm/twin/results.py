@@ -1,4 +1,4 @@
-"""The run folder of a live mission: summary.json, rounds.csv, trajectories.csv, tlog, PNG.
+"""The run folder of a live mission: summary.json, rounds.csv, trajectories.csv, tlog.
 
 Rows are appended and flushed as each round completes, so an interrupted run keeps every
 completed round; `summary.json` is replaced atomically (write + rename) and says
@@ -91,35 +91,6 @@ class RunFolder:
         write_json_atomic(self.dir / "summary.json", summary)
         if summary.get("complete"):
             self.marker.unlink(missing_ok=True)
-
-    def plot(self, radius_m: float, title: str) -> Path | None:
-        """Convergence PNG: mean/median distance and fraction within radius per round."""
-        if not self.rows:
-            return None
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        r = [row["round"] for row in self.rows]
-        fig, ax = plt.subplots(figsize=(7, 4))
-        ax.plot(r, [row["mean_m"] for row in self.rows], label="mean distance")
-        ax.plot(r, [row["median_m"] for row in self.rows], label="median distance")
-        ax.set_xlabel("round")
-        ax.set_ylabel("distance to spill (m)")
-        ax.set_yscale("log")
-        ax2 = ax.twinx()
-        ax2.plot(r, [row["within"] for row in self.rows], "g--", label=f"within {radius_m:g} m")
-        ax2.set_ylabel("fraction within radius")
-        ax2.set_ylim(0, 1.02)
-        lines = ax.get_lines() + ax2.get_lines()
-        ax.legend(lines, [ln.get_label() for ln in lines], loc="center right")
-        ax.set_title(title)
-        fig.tight_layout()
-        path = self.dir / "convergence.png"
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        return path
 
     def close(self) -> None:
         """Flush and close the CSV files (idempotent)."""

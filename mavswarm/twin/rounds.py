@@ -15,7 +15,6 @@ rules; the server-to-vehicle MAVLink link then stands for the vehicle's companio
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass, field
 
@@ -28,6 +27,7 @@ from mavswarm.core.rng import BatchRng
 from mavswarm.core.step import swarm_round
 from mavswarm.core.world import sense
 from mavswarm.mission import Mission
+from mavswarm.progress import Progress
 from mavswarm.twin.emulated import start_positions_xy
 from mavswarm.twin.frames import geodetic_to_xy, xy_to_geodetic
 from mavswarm.twin.link import RX, TX, Traffic
@@ -62,13 +62,14 @@ class RoundLoop:
     """Runs the mission's rounds over the twins; records each round in the run folder."""
 
     def __init__(self, mission: Mission, twins: Twins, folder: RunFolder, origin,
-                 traffic: Traffic, progress: bool = True) -> None:
+                 traffic: Traffic, progress: bool | Progress = True) -> None:
         self.m = mission
         self.twins = twins
         self.folder = folder
         self.origin = origin
         self.traffic = traffic
-        self.progress = progress
+        self.progress = progress if isinstance(progress, Progress) else Progress(
+            mission.rounds, "run", enabled=bool(progress), every=live_progress_every(mission))
         self.rng = BatchRng(mission.seed, 1)
         self.virtual = mission.sensor.source == "virtual"
         # the virtual sensor is the world model, seeded apart from the decision streams
@@ -221,11 +222,12 @@ class RoundLoop:
             "dropped": sum(self.traffic.drops.values()),
         }
         self.folder.add_round(row, self._traj_rows(t, snap))
-        if self.progress:
-            print(f"\rround {t:4d}/{self.m.rounds}  mean {final['mean_m']:7.2f} m  "
-                  f"within {final['within']:5.1%}  tx {self.result.model_tx:7d}  "
-                  f"live {row['live']}/{len(self.twins.sessions)}", end="", file=sys.stderr,
-                  flush=True)
+        status = (f"mean {final['mean_m']:.2f} m, within {final['within']:.1%}, "
+                  f"tx {self.result.model_tx}, live {row['live']}/{len(self.twins.sessions)}")
+        if t == 0:
+            self.progress.write(f"round 0 (start): {status}")
+        else:
+            self.progress.update(status=status)
         if self.on_round is not None:
             self.on_round(t)
 
@@ -237,6 +239,11 @@ class RoundLoop:
                          snap.d_hat_m[0, i], bool(snap.present[0, i]), self.targets[0, i, 0],
                          self.targets[0, i, 1]))
         return rows
+
+
+def live_progress_every(mission: Mission) -> int:
+    """Rounds between plain progress lines of a live run: ~5% of the limit, at most 10."""
+    return max(1, min(10, -(-mission.rounds // 20)))
 
 
 class NoVehiclesError(RuntimeError):

@@ -22,11 +22,12 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavswarm.mission import Mission
+from mavswarm.progress import Progress
 from mavswarm.twin.fleet_io import FleetIO
 from mavswarm.twin.frames import mission_origin
 from mavswarm.twin.link import Traffic, signing_key_from_hex
 from mavswarm.twin.results import RunFolder
-from mavswarm.twin.rounds import NoVehiclesError, RoundLoop, RoundsResult
+from mavswarm.twin.rounds import NoVehiclesError, RoundLoop, RoundsResult, live_progress_every
 from mavswarm.twin.summary import build_summary
 from mavswarm.twin.tlog import TlogWriter
 from mavswarm.twin.twins import Clock, Twins, landed, settled
@@ -149,14 +150,23 @@ async def _run(mission: Mission, out_dir: Path, progress: bool, opts: TwinOption
     finally:
         ctx.close()
         folder.write_summary(build_summary(ctx))
-        folder.plot(mission.metrics.arrival_radius_m, f"{mission.name}: live ({ctx.mode})")
         folder.close()
+        _draw(out_dir, ctx.progress)
         loop = asyncio.get_running_loop()
         for sig in installed:
             loop.remove_signal_handler(sig)
-        if progress:
-            print(file=sys.stderr)
-            _print_outcome(ctx, out_dir)
+        ctx.progress.close()
+        _print_outcome(ctx, out_dir)  # the closing line prints even with --quiet
+
+
+def _draw(out_dir: Path, progress: Progress) -> None:
+    """The run's figures from its files (a failure to draw never fails the flight)."""
+    from mavswarm.plots import PlotError, redraw
+
+    try:
+        redraw(out_dir)
+    except (PlotError, OSError, ValueError) as exc:
+        print(f"warning: figures not drawn: {exc}", file=sys.stderr)
 
 
 def _print_outcome(ctx, out_dir: Path) -> None:
@@ -175,7 +185,9 @@ class _Context:
 
     def __init__(self, mission, folder, tlog, traffic, opts, progress, stop) -> None:
         self.mission, self.folder, self.tlog, self.traffic = mission, folder, tlog, traffic
-        self.opts, self.progress, self.stop = opts, progress, stop
+        self.opts, self.stop = opts, stop
+        self.progress = Progress(mission.rounds, "run", enabled=progress,
+                                 every=live_progress_every(mission))
         self.mode = "emulate" if mission.vehicles.emulate is not None else "connect"
         self.origin = mission_origin(mission.origin.lat_deg, mission.origin.lon_deg,
                                      mission.origin.alt_m)
@@ -246,14 +258,16 @@ class _Context:
 
     async def _fly(self) -> RoundsResult:
         twins, f = self.twins, self.mission.flight
-        await twins.wait_phases(lambda s: s.ever_heard, f.connect_timeout_s)
+        await twins.wait_phases(lambda s: s.ever_heard, f.connect_timeout_s,
+                                on_poll=self._phases("start-up"))
         silent = [s.index for s in twins.sessions if not s.ever_heard]
         if silent:
             listing = ", ".join(f"{i} ({self.urls[i]})" for i in silent[:20])
             listing += f", ... ({len(silent) - 20} more)" if len(silent) > 20 else ""
             raise MissionAbortError(EXIT_BAD_INPUT, f"{len(silent)} vehicle(s) never answered "
                                f"within {f.connect_timeout_s:g} s: {listing}")
-        await twins.wait_phases(settled, self.opts.startup_timeout_s)
+        await twins.wait_phases(settled, self.opts.startup_timeout_s,
+                                on_poll=self._phases("start-up"))
         if not twins.live():
             why = Counter(s.failure or s.phase.value for s in twins.sessions)
             listing = "; ".join(f"{n} x {reason}" for reason, n in why.most_common())
@@ -263,13 +277,22 @@ class _Context:
         except NoVehiclesError as exc:
             raise MissionAbortError(EXIT_BAD_INPUT, f"mission stopped: {exc}") from None
 
+    def _phases(self, stage: str):
+        """The progress hook of `wait_phases`: report the fleet's phases in `stage`."""
+        def report(final: bool) -> None:
+            ss = self.twins.sessions
+            self.progress.phases(stage, [s.phase.value for s in ss],
+                                 lost=sum(s.lost for s in ss), final=final)
+        return report
+
     async def _land(self) -> None:
         """Hold + land + disarm every vehicle; wait (bounded) for touchdown."""
         twins = self.twins
         now = twins.clock.now()
         for s in twins.sessions:
             s.start_landing(now)
-        waiter = asyncio.ensure_future(twins.wait_phases(landed, self.opts.land_wait_s))
+        waiter = asyncio.ensure_future(twins.wait_phases(landed, self.opts.land_wait_s,
+                                                         on_poll=self._phases("landing")))
         hard = asyncio.ensure_future(self.stop.hard.wait())
         await asyncio.wait({waiter, hard}, return_when=asyncio.FIRST_COMPLETED)
         for t in (waiter, hard):

@@ -110,13 +110,23 @@ class Twins:
         self.pending = set()
 
     async def wait_phases(self, done: Callable[[VehicleSession], bool], timeout_wall_s: float,
-                          poll_wall_s: float = 0.02) -> bool:
-        """Wait until `done(s)` holds for every session; False on timeout."""
+                          poll_wall_s: float = 0.02,
+                          on_poll: Callable[[bool], None] | None = None) -> bool:
+        """Wait until `done(s)` holds for every session; False on timeout.
+
+        `on_poll(final)` is called at each poll (a progress hook: it reports the phases).
+        """
         deadline = time.monotonic() + timeout_wall_s
         while not all(done(s) for s in self.sessions):
             if time.monotonic() > deadline:
+                if on_poll is not None:
+                    on_poll(True)
                 return False
+            if on_poll is not None:
+                on_poll(False)
             await asyncio.sleep(poll_wall_s)
+        if on_poll is not None:
+            on_poll(True)
         return True
 
     def live(self) -> list[int]:

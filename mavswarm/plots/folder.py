@@ -1,0 +1,270 @@
+"""`mavswarm plot RUN_DIR`: (re)draw every figure of an output folder from its CSV/JSON files.
+
+The commands write their CSV/JSON first and then call `redraw` on the folder, so a figure
+drawn at the end of a run and one redrawn later (after a style change) come from the same
+files and the same code.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from mavswarm.plots.curves import Curve, convergence_figure, panels_figure, points_figure
+from mavswarm.plots.maps import SCHEME_NAMES, Scene, save_maps
+from mavswarm.plots.style import paper_style, save
+
+
+class PlotError(ValueError):
+    """A folder that cannot be drawn: names the folder and the missing or bad file."""
+
+
+def read_table(path: Path) -> dict[str, np.ndarray]:
+    """A CSV as columns; numeric columns as float arrays (empty cell = NaN), others as str."""
+    try:
+        with path.open(newline="") as f:
+            rows = list(csv.reader(f))
+    except OSError as exc:
+        raise PlotError(f"{path}: cannot read ({exc.strerror})") from None
+    if not rows:
+        raise PlotError(f"{path}: empty file, expected a header row")
+    header, body = rows[0], rows[1:]
+    cols: dict[str, np.ndarray] = {}
+    for j, name in enumerate(header):
+        cells = [r[j] if j < len(r) else "" for r in body]
+        try:
+            cols[name] = np.array([float(c) if c != "" else np.nan for c in cells], dtype=float)
+        except ValueError:
+            cols[name] = np.array(cells, dtype=str)
+    return cols
+
+
+def read_json(path: Path) -> dict:
+    """A JSON object from `path` (PlotError if missing or not an object)."""
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise PlotError(f"{path}: cannot read ({exc.strerror})") from None
+    except json.JSONDecodeError as exc:
+        raise PlotError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise PlotError(f"{path}: expected a JSON object")
+    return data
+
+
+def _col(table: dict[str, np.ndarray], path: Path, *names: str) -> np.ndarray:
+    for name in names:
+        if name in table:
+            return table[name]
+    raise PlotError(f"{path}: no column {' or '.join(names)}")
+
+
+def _mission_bits(mission: dict) -> tuple[tuple[float, float], tuple[float, float], float, float]:
+    m = mission
+    size = (float(m["map"]["width_m"]), float(m["map"]["height_m"]))
+    spill = (float(m["spill"]["x_m"]), float(m["spill"]["y_m"]))
+    return size, spill, float(m["metrics"]["arrival_radius_m"]), float(m["metrics"]["fraction"])
+
+
+def _scheme_title(mission: dict) -> str:
+    return f"{SCHEME_NAMES.get(mission['scheme']['kind'], mission['scheme']['kind'])}, " \
+           f"N = {mission['agents']['count']}"
+
+
+def traj_array(table: dict[str, np.ndarray], agent_col: str, n: int) -> np.ndarray:
+    """(T+1, n, 2) positions from long-format rows (round, agent, x_m, y_m); NaN if absent."""
+    rounds = table["round"].astype(int)
+    agents = table[agent_col].astype(int)
+    out = np.full((rounds.max() + 1 if rounds.size else 1, n, 2), np.nan)
+    out[rounds, agents, 0] = table["x_m"]
+    out[rounds, agents, 1] = table["y_m"]
+    return out
+
+
+# ---- simulate -----------------------------------------------------------------------------
+def draw_simulate(folder: Path, summary: dict, animation_frames: int = 120) -> list[Path]:
+    """convergence (mean over runs), scenario / trajectory maps and animation of kept runs."""
+    mission = summary["mission"]
+    size, spill, radius, fraction = _mission_bits(mission)
+    rounds = read_table(folder / "rounds.csv")
+    runs = len(summary.get("runs", [])) or 1
+    fig = convergence_figure(rounds["round"], rounds["mean_distance_m"],
+                             rounds["median_distance_m"], rounds["fraction_within"], fraction,
+                             radius, f"{mission['name']}: {_scheme_title(mission)}, "
+                             f"mean of {runs} runs")
+    paths = save(fig, folder, "convergence")
+    traj_path, per_run_path = folder / "trajectories.csv", folder / "run_rounds.csv"
+    if not traj_path.exists():
+        return paths
+    traj, per_run = read_table(traj_path), read_table(per_run_path)
+    n = int(mission["agents"]["count"])
+    for k, run in enumerate(np.unique(traj["run"]).astype(int)):
+        sel = traj["run"] == run
+        xy = traj_array({c: v[sel] for c, v in traj.items()}, "agent", n)
+        mine = per_run["run"] == run
+        order = np.argsort(per_run["round"][mine])
+        scene = Scene(size, spill, radius, xy, per_run["fraction_within"][mine][order],
+                      per_run["tx_cumulative"][mine][order], mission["scheme"]["kind"],
+                      f"{mission['name']}, run {run} (seed {summary.get('seed', '?')})")
+        if k == 0:
+            paths += save_maps(scene, folder, animation_frames)
+        else:
+            from mavswarm.plots.maps import trajectory_figure
+
+            paths += save(trajectory_figure(scene), folder, f"trajectory_map_run{run}")
+    return paths
+
+
+# ---- live run -----------------------------------------------------------------------------
+def draw_live(folder: Path, summary: dict, animation_frames: int = 120) -> list[Path]:
+    """convergence, scenario / trajectory maps and animation of a live run folder."""
+    mission = summary["mission"]
+    size, spill, radius, fraction = _mission_bits(mission)
+    path = folder / "rounds.csv"
+    rounds = read_table(path)
+    if rounds["round"].size == 0:
+        return []
+    mode = summary.get("vehicles_mode", "live")
+    title = f"{mission['name']}: live ({mode}), {_scheme_title(mission)}"
+    fig = convergence_figure(rounds["round"], _col(rounds, path, "mean_m"),
+                             _col(rounds, path, "median_m"), _col(rounds, path, "within"),
+                             fraction, radius, title)
+    paths = save(fig, folder, "convergence")
+    traj = read_table(folder / "trajectories.csv")
+    if traj["round"].size == 0:
+        return paths
+    xy = traj_array(traj, "vehicle", int(mission["agents"]["count"]))
+    t = rounds["round"].astype(int)
+    within = np.full(xy.shape[0], np.nan)
+    tx = np.zeros(xy.shape[0])
+    within[t] = rounds["within"]
+    tx[t] = _col(rounds, path, "model_tx_cum")
+    scene = Scene(size, spill, radius, xy, within, tx, mission["scheme"]["kind"],
+                  f"{mission['name']}, live ({mode})")
+    return paths + save_maps(scene, folder, animation_frames)
+
+
+# ---- experiments --------------------------------------------------------------------------
+def _rounds_col(summary_table: dict[str, np.ndarray], what: str) -> np.ndarray:
+    names = [c for c in summary_table if c.startswith(f"median_{what}_to_")]
+    if not names:
+        raise PlotError(f"summary.csv: no median_{what}_to_* column")
+    return summary_table[names[0]]
+
+
+def _setting_curves(curves: dict[str, np.ndarray], groups: tuple[str, ...], x_col: str,
+                    dashed: str = "", colors: dict[str, str] | None = None) -> list[Curve]:
+    out = []
+    seen: list[tuple[str, str]] = []
+    for g, s in zip(curves["group"], curves["setting"], strict=True):
+        if g in groups and (g, s) not in seen:
+            seen.append((g, s))
+    for g, s in seen:
+        sel = (curves["group"] == g) & (curves["setting"] == s)
+        order = np.argsort(curves["round"][sel])
+        label = s.split(" ", 1)[1] if colors and " " in s else s
+        out.append(Curve(label, curves[x_col][sel][order], curves["mean_distance_m"][sel][order],
+                         "--" if g == dashed else "-",
+                         (colors or {}).get(label)))
+    return out
+
+
+def draw_experiment(folder: Path, summary: dict) -> list[Path]:
+    """The figures of `mavswarm experiment NAME` from curves.csv / summary.csv."""
+    name = summary["experiment"]
+    curves = read_table(folder / "curves.csv")
+    table = read_table(folder / "summary.csv")
+    agents = sorted({int(s["agents"]) for s in summary.get("settings", [])})
+    n_txt = f"N = {agents[0]}" if len(agents) == 1 else "N per curve"
+    runs = summary.get("runs", "?")
+    ylabel = "mean distance to spill (m)"
+    if name == "d2d-vs-bs":
+        fig = panels_figure(
+            [(f"D2D (radius r), {n_txt}", _setting_curves(curves, ("D2D", "DT"), "round", "DT")),
+             (f"BS (K inquiries), {n_txt}", _setting_curves(curves, ("BS", "DT"), "round", "DT"))],
+            "round", ylabel, f"Convergence by networking scheme ({runs} runs)")
+        return save(fig, folder, "d2d_vs_bs")
+    if name == "bs-vs-dt":
+        paths = []
+        budget = _budget(summary)
+        colors = {f"I={n}": f"C{k}" for k, n in enumerate(agents)}
+        for kind in ("total", "per round"):
+            fig = panels_figure(
+                [(f"BS, {kind} budget {budget}",
+                  _setting_curves(curves, (f"{kind}: BS",), "mean_cum_tx", colors=colors)),
+                 (f"DT, {kind} budget {budget}",
+                  _setting_curves(curves, (f"{kind}: DT",), "mean_cum_tx", colors=colors))],
+                "radio transmissions used", ylabel,
+                f"BS vs DT by swarm size I ({runs} runs)", logx=True, shared_legend=True)
+            paths += save(fig, folder, f"comparison_bs_dt_{kind.replace(' ', '_')}")
+        return paths
+    if name == "loss":
+        return save(_loss_figure(table, summary, n_txt, runs), folder, "loss")
+    raise PlotError(f"{folder}: unknown experiment {name!r}")
+
+
+def _budget(summary: dict) -> str:
+    caps = {s["scheme"].get("budget_total") or s["scheme"].get("budget_per_round")
+            for s in summary.get("settings", [])}
+    caps.discard(None)
+    return ", ".join(str(c) for c in sorted(caps)) or "none"
+
+
+def _loss_figure(table: dict[str, np.ndarray], summary: dict, n_txt: str, runs: object):
+    fraction = summary.get("fraction", 0.9)
+    radius = summary.get("arrival_radius_m", 10.0)
+    groups = list(dict.fromkeys(table["group"]))
+    series = [Curve(g, table["x"][table["group"] == g], np.array([]), "o-") for g in groups]
+    rounds, txs = _rounds_col(table, "rounds"), _rounds_col(table, "tx")
+    values = [[rounds[table["group"] == g] for g in groups],
+              [txs[table["group"] == g] for g in groups]]
+    target = f"{fraction:.0%} within {radius:g} m"
+    return points_figure(
+        [(f"rounds to {target}", "median rounds", False),
+         (f"transmissions to {target}", "median transmissions", True)],
+        series, values, "per-transmission loss probability",
+        f"Lossy links, {n_txt} ({runs} runs; no point = never)")
+
+
+# ---- dispatch -----------------------------------------------------------------------------
+SWEEP_REDRAW: Callable[[Path, dict], list[Path]] | None = None
+"""Hook: the sweep module's redraw(folder, summary) when a sweep folder is recognised."""
+
+
+def folder_kind(summary: dict) -> str:
+    """'live', 'simulate', 'experiment' or 'sweep' from a folder's summary.json."""
+    if summary.get("kind") == "live":
+        return "live"
+    if "experiment" in summary:
+        return "experiment"
+    if summary.get("kind") == "sweep" or "sweep" in summary:
+        return "sweep"
+    if "mission" in summary:
+        return "simulate"
+    raise PlotError("summary.json: not a run, simulate, experiment or sweep summary")
+
+
+def redraw(folder: Path, animation_frames: int = 120) -> list[Path]:
+    """Draw every figure of output folder `folder` from its files; returns the files written."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise PlotError(f"{folder}: not a folder")
+    summary = read_json(folder / "summary.json")
+    kind = folder_kind(summary)
+    try:
+        with paper_style():
+            if kind == "live":
+                return draw_live(folder, summary, animation_frames)
+            if kind == "experiment":
+                return draw_experiment(folder, summary)
+            if kind == "sweep":
+                if SWEEP_REDRAW is None:
+                    raise PlotError(f"{folder}: sweep folders are redrawn by the sweep module")
+                return SWEEP_REDRAW(folder, summary)
+            return draw_simulate(folder, summary, animation_frames)
+    except KeyError as exc:
+        raise PlotError(f"{folder}: summary.json or a CSV lacks {exc}") from None

@@ -1,0 +1,105 @@
+"""Paper-ready figure style: IEEE column widths, readable fonts, PNG + PDF, plain log ticks."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import types
+from collections.abc import Iterator
+from pathlib import Path
+
+COLUMN_IN = 3.5  # one IEEE column
+DOUBLE_IN = 7.16  # both IEEE columns
+PNG_DPI = 300
+FORMATS = ("png", "pdf")
+
+RC = {
+    "font.size": 8.0,
+    "axes.titlesize": 8.0,
+    "axes.labelsize": 8.0,
+    "legend.fontsize": 7.0,
+    "xtick.labelsize": 7.0,
+    "ytick.labelsize": 7.0,
+    "figure.titlesize": 8.5,
+    "lines.linewidth": 1.2,
+    "lines.markersize": 4.0,
+    "axes.grid": True,
+    "grid.alpha": 0.3,
+    "grid.linewidth": 0.5,
+    "legend.frameon": False,
+    "legend.handlelength": 1.8,
+    "savefig.dpi": PNG_DPI,
+    "pdf.fonttype": 42,  # TrueType in the PDF: editable text, accepted by IEEE PDF eXpress
+    "ps.fonttype": 42,
+}
+
+
+def pyplot() -> types.ModuleType:
+    """matplotlib's pyplot on the non-interactive Agg backend."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+@contextlib.contextmanager
+def paper_style() -> Iterator[types.ModuleType]:
+    """pyplot with the paper rcParams applied for the duration of the block."""
+    plt = pyplot()
+    with plt.rc_context(RC):
+        yield plt
+
+
+def figure(width_in: float = COLUMN_IN, height_in: float = 2.6, **kw: object):
+    """A figure of a paper width with constrained layout (legends placed outside fit)."""
+    plt = pyplot()
+    return plt.figure(figsize=(width_in, height_in), layout="constrained", **kw)
+
+
+def save(fig, folder: Path, stem: str) -> list[Path]:
+    """Write `stem`.png (PNG_DPI) and `stem`.pdf into `folder`, close the figure."""
+    paths = []
+    for ext in FORMATS:
+        path = Path(folder) / f"{stem}.{ext}"
+        fig.savefig(path, dpi=PNG_DPI if ext == "png" else None,
+                    metadata={"Creator": "mavswarm"} if ext == "pdf" else None)
+        paths.append(path)
+    pyplot().close(fig)
+    return paths
+
+
+def si(value: float) -> str:
+    """A tick label without exponents: 1, 20, 500, 1k, 20k, 1M."""
+    if value == 0 or not math.isfinite(value):
+        return "0" if value == 0 else ""
+    for scale, suffix in ((1e6, "M"), (1e3, "k")):
+        if abs(value) >= scale:
+            return f"{value / scale:g}{suffix}"
+    return f"{value:g}"
+
+
+def plain_log(ax, axis: str = "y") -> None:
+    """Log axis ticks as plain numbers (1, 10, 100, 1k); 1-2-5 steps on short ranges."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    lo, hi = ax.get_ylim() if axis == "y" else ax.get_xlim()
+    decades = math.log10(hi / lo) if lo > 0 and hi > lo else 3.0
+    subs = (1.0,) if decades > 3.5 else (1.0, 2.0, 5.0) if decades > 1.2 else (1.0, 1.5, 2, 3, 5, 7)
+    target = ax.yaxis if axis == "y" else ax.xaxis
+    target.set_major_locator(LogLocator(base=10.0, subs=subs))
+    target.set_major_formatter(FuncFormatter(lambda v, _pos: si(v)))
+    target.set_minor_locator(LogLocator(base=10.0, subs=tuple(range(2, 10))))
+    target.set_minor_formatter(NullFormatter())
+
+
+def legend_outside(ax_or_fig, where: str = "right", ncol: int = 1, **kw: object):
+    """A legend placed outside the data area (right of an axes, or above a figure)."""
+    if hasattr(ax_or_fig, "get_axes") and not hasattr(ax_or_fig, "plot"):  # a figure
+        return ax_or_fig.legend(loc="outside upper center", ncol=ncol, **kw)
+    if where == "above":
+        return ax_or_fig.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=ncol,
+                                borderaxespad=0.2, **kw)
+    return ax_or_fig.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), ncol=ncol,
+                            borderaxespad=0.2, **kw)
