@@ -1,9 +1,11 @@
 # The paper's setup ("Massive Twinning to Enhance Emergent Intelligence", Sec. IV), flown live:
 # 50 UAVs search a chemical spill with the modified PSO (Algorithm 1) under the digital-twin
 # (DT) scheme. `mavswarm run` flies it over MAVLink on the embedded emulator; `mavswarm
-# simulate` runs the same mission as Monte-Carlo. Every key is optional; defaults are shown.
+# simulate` runs the same mission as Monte-Carlo. Every key is optional and every key is shown
+# with its default, except: name (default mission), seed (default 0),
+# metrics.stop_at_fraction (default false). Reference of every key: docs/mission.md.
 name: spill_search
-seed: 1                 # all randomness derives from (seed, run index); recorded in outputs
+seed: 1                 # (default 0) all randomness derives from (seed, run index); recorded
 runs: 100               # Monte-Carlo runs for `mavswarm simulate` (--runs overrides)
 rounds: 300             # round limit T
 
@@ -15,7 +17,8 @@ agents: {count: 50}                  # uniform at random on the map; live runs s
 sensor:
   sigma_m: 1.0          # d_hat = d + N(0, sigma^2)
   source: vehicle       # vehicle: the emulator's chemical sensor; virtual: computed in server
-  plume: {q_g_s: 1000.0, d_m2_s: 1.0}   # C = Q / (4 pi D d), inverted to d_hat
+  plume: {q_g_s: 1000.0, d_m2_s: 1.0, floor_m: 0.01}   # C = Q / (4 pi D max(d, floor)),
+                                                      # inverted to d_hat
 
 pso:
   c1: 2.0
@@ -36,7 +39,7 @@ scheme:
 metrics:
   arrival_radius_m: 10.0
   fraction: 0.9
-  stop_at_fraction: true   # stop (and land) once 90% of agents are within the radius
+  stop_at_fraction: true   # (default false) stop (and land) once 90% of agents are within
 
 origin: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}   # map corner (0, 0)
 

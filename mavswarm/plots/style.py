@@ -58,8 +58,54 @@ def figure(width_in: float = COLUMN_IN, height_in: float = 2.6, **kw: object):
     return plt.figure(figsize=(width_in, height_in), layout="constrained", **kw)
 
 
+class FigureLayoutWarning(UserWarning):
+    """A figure breaks the paper rules (width, legend on the data, tiny fonts, log ticks)."""
+
+
+MIN_FONT_PT = 6.0
+
+
+def layout_problems(fig) -> list[str]:
+    """What breaks the paper rules in `fig`: a width other than one or two IEEE columns, a
+    legend over a data area, text below MIN_FONT_PT, a log axis with < 2 plain tick labels."""
+    from matplotlib.text import Text
+
+    fig.draw_without_rendering()
+    renderer = fig.canvas.get_renderer()
+    out = []
+    width = fig.get_figwidth()
+    if not any(abs(width - w) < 0.01 for w in (COLUMN_IN, DOUBLE_IN)):
+        out.append(f"width {width:.2f} in is neither {COLUMN_IN} nor {DOUBLE_IN} in")
+    legends = list(fig.legends) + [ax.get_legend() for ax in fig.axes if ax.get_legend()]
+    for leg in legends:
+        box = leg.get_window_extent(renderer)
+        for ax in fig.axes:
+            if box.overlaps(ax.bbox):
+                out.append(f"legend over the data of axes {ax.get_title()!r}")
+    for t in fig.findobj(Text):
+        if t.get_visible() and t.get_text() and t.get_fontsize() < MIN_FONT_PT:
+            out.append(f"text {t.get_text()!r} at {t.get_fontsize():.1f} pt")
+    for ax in fig.axes:
+        for name, axis in (("x", ax.xaxis), ("y", ax.yaxis)):
+            if axis.get_scale() != "log":
+                continue
+            lo, hi = sorted(axis.get_view_interval())
+            locs = [v for v in axis.get_majorticklocs() if lo <= v <= hi]
+            labels = [s for s in axis.get_major_formatter().format_ticks(locs) if s]
+            if len(labels) < 2 or any("$" in s for s in labels):
+                out.append(f"log {name} axis of {ax.get_title()!r}: tick labels {labels}")
+    return out
+
+
 def save(fig, folder: Path, stem: str) -> list[Path]:
-    """Write `stem`.png (PNG_DPI) and `stem`.pdf into `folder`, close the figure."""
+    """Write `stem`.png (PNG_DPI) and `stem`.pdf into `folder`, close the figure.
+
+    Warns (FigureLayoutWarning) about anything `layout_problems` finds.
+    """
+    import warnings
+
+    for problem in layout_problems(fig):
+        warnings.warn(f"{stem}: {problem}", FigureLayoutWarning, stacklevel=2)
     paths = []
     for ext in FORMATS:
         path = Path(folder) / f"{stem}.{ext}"
