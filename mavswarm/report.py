@@ -79,13 +79,10 @@ def median_or_never(values: np.ndarray) -> float | None:
 
 
 def pyplot() -> types.ModuleType:
-    """matplotlib's pyplot on the non-interactive Agg backend."""
-    import matplotlib
+    """matplotlib's pyplot on the non-interactive Agg backend (see mavswarm.plots.style)."""
+    from mavswarm.plots.style import pyplot as agg_pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return agg_pyplot()
 
 
 def target_tag(fraction: float) -> str:

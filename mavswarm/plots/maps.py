@@ -236,7 +236,9 @@ class _BlitFFMpegWriter(animation.FFMpegWriter):
     """matplotlib's ffmpeg pipe writer (MP4, H.264), fed by blitting."""
 
     def __init__(self, moving: list, **kw: object) -> None:
-        super().__init__(codec="h264", **kw)
+        # h264 wants even frame sizes: pad by one pixel where the figure's size is odd
+        super().__init__(codec="h264", extra_args=["-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2"],
+                         **kw)
         self.frame_format = "rgba"
         self.moving, self._bg = moving, None
 
