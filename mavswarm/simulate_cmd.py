@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import numpy as np
+
 from mavswarm.mission import Mission
 from mavswarm.montecarlo import SimResult, simulate
 from mavswarm.progress import Progress
@@ -74,13 +76,15 @@ def _write_trajectories(tmp: Path, res: SimResult) -> list[int]:
     ends = res.last_round if res.last_round is not None else [traj.shape[0] - 1] * len(kept)
     cum = res.cum_tx
 
-    def positions():
+    with (tmp / "trajectories.csv").open("w") as f:
+        f.write("run,round,agent,x_m,y_m\n")
+        n = traj.shape[2]
         for k, run in enumerate(kept):
-            for t in range(int(ends[k]) + 1):
-                for i, (x, y) in enumerate(traj[t, k].tolist()):
-                    yield (run, t, i, f"{x:.3f}", f"{y:.3f}")
-
-    write_csv(tmp / "trajectories.csv", ["run", "round", "agent", "x_m", "y_m"], positions())
+            t = np.repeat(np.arange(int(ends[k]) + 1), n)
+            xy = traj[: int(ends[k]) + 1, k].reshape(-1, 2)
+            rows = np.column_stack([np.full(t.size, run), t, np.tile(np.arange(n), t.size // n),
+                                    xy.astype(np.float64)])
+            np.savetxt(f, rows, fmt=["%d", "%d", "%d", "%.3f", "%.3f"], delimiter=",")
     write_csv(tmp / "run_rounds.csv",
               ["run", "round", "mean_distance_m", "median_distance_m", "fraction_within",
                "tx_round", "tx_cumulative"],

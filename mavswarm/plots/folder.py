@@ -43,6 +43,28 @@ def read_table(path: Path) -> dict[str, np.ndarray]:
     return cols
 
 
+def read_numeric(path: Path) -> dict[str, np.ndarray]:
+    """A numeric CSV (empty cell = NaN) as float columns, read in C where it has no gaps."""
+    try:
+        with path.open(newline="") as f:
+            header = next(csv.reader(f), None)
+            if header is None:
+                raise PlotError(f"{path}: empty file, expected a header row")
+            try:
+                data = np.loadtxt(f, delimiter=",", ndmin=2)
+            except ValueError:  # empty cells: the slow path
+                f.seek(0)
+                data = np.genfromtxt(f, delimiter=",", skip_header=1, filling_values=np.nan,
+                                     ndmin=2)
+    except OSError as exc:
+        raise PlotError(f"{path}: cannot read ({exc.strerror})") from None
+    if data.size == 0:
+        return {name: np.zeros(0) for name in header}
+    if data.shape[1] != len(header):
+        raise PlotError(f"{path}: {data.shape[1]} columns, header names {len(header)}")
+    return {name: data[:, j] for j, name in enumerate(header)}
+
+
 def read_json(path: Path) -> dict:
     """A JSON object from `path` (PlotError if missing or not an object)."""
     try:
@@ -100,7 +122,7 @@ def draw_simulate(folder: Path, summary: dict, animation_frames: int = 120) -> l
     traj_path, per_run_path = folder / "trajectories.csv", folder / "run_rounds.csv"
     if not traj_path.exists():
         return paths
-    traj, per_run = read_table(traj_path), read_table(per_run_path)
+    traj, per_run = read_numeric(traj_path), read_table(per_run_path)
     n = int(mission["agents"]["count"])
     for k, run in enumerate(np.unique(traj["run"]).astype(int)):
         sel = traj["run"] == run
@@ -134,7 +156,7 @@ def draw_live(folder: Path, summary: dict, animation_frames: int = 120) -> list[
                              _col(rounds, path, "median_m"), _col(rounds, path, "within"),
                              fraction, radius, title)
     paths = save(fig, folder, "convergence")
-    traj = read_table(folder / "trajectories.csv")
+    traj = read_numeric(folder / "trajectories.csv")
     if traj["round"].size == 0:
         return paths
     xy = traj_array(traj, "vehicle", int(mission["agents"]["count"]))
@@ -231,21 +253,25 @@ def _loss_figure(table: dict[str, np.ndarray], summary: dict, n_txt: str, runs: 
 
 
 # ---- dispatch -----------------------------------------------------------------------------
-SWEEP_REDRAW: Callable[[Path, dict], list[Path]] | None = None
-"""Hook: the sweep module's redraw(folder, summary) when a sweep folder is recognised."""
+def sweep_redraw() -> Callable[[Path], list[Path]] | None:
+    """The sweep module's redraw-from-files function (`mavswarm.sweeps.plots.plot_sweep`),
+    or None where that module is not installed."""
+    try:
+        from mavswarm.sweeps.plots import plot_sweep  # type: ignore[import-not-found]
+    except ImportError:
+        return None
+    return plot_sweep
 
 
 def folder_kind(summary: dict) -> str:
-    """'live', 'simulate', 'experiment' or 'sweep' from a folder's summary.json."""
+    """'live', 'simulate' or 'experiment' from a folder's summary.json."""
     if summary.get("kind") == "live":
         return "live"
     if "experiment" in summary:
         return "experiment"
-    if summary.get("kind") == "sweep" or "sweep" in summary:
-        return "sweep"
     if "mission" in summary:
         return "simulate"
-    raise PlotError("summary.json: not a run, simulate, experiment or sweep summary")
+    raise PlotError("summary.json: not a run, simulate or experiment summary")
 
 
 def redraw(folder: Path, animation_frames: int = 120) -> list[Path]:
@@ -253,6 +279,11 @@ def redraw(folder: Path, animation_frames: int = 120) -> list[Path]:
     folder = Path(folder)
     if not folder.is_dir():
         raise PlotError(f"{folder}: not a folder")
+    if (folder / "sweep.json").exists():  # a sweep folder: its module draws it
+        draw = sweep_redraw()
+        if draw is None:
+            raise PlotError(f"{folder}: a sweep folder, and the sweep module is not installed")
+        return draw(folder)
     summary = read_json(folder / "summary.json")
     kind = folder_kind(summary)
     try:
@@ -261,10 +292,6 @@ def redraw(folder: Path, animation_frames: int = 120) -> list[Path]:
                 return draw_live(folder, summary, animation_frames)
             if kind == "experiment":
                 return draw_experiment(folder, summary)
-            if kind == "sweep":
-                if SWEEP_REDRAW is None:
-                    raise PlotError(f"{folder}: sweep folders are redrawn by the sweep module")
-                return SWEEP_REDRAW(folder, summary)
             return draw_simulate(folder, summary, animation_frames)
     except KeyError as exc:
         raise PlotError(f"{folder}: summary.json or a CSV lacks {exc}") from None

@@ -7,9 +7,11 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib import animation
+from matplotlib.collections import LineCollection
 
 from mavswarm.plots.style import COLUMN_IN, PNG_DPI, figure, pyplot, save
 
+RASTER_POINTS = 100_000  # more path points than this are rasterized in the PDF (size)
 SCHEME_NAMES = {"dt": "DT", "bs": "BS", "d2d": "D2D"}
 SPILL_STYLE = {"marker": "*", "s": 90, "c": "crimson", "edgecolors": "k", "linewidths": 0.5,
                "zorder": 5}
@@ -82,7 +84,8 @@ def scenario_figure(scene: Scene):
     ax = fig.add_subplot()
     _map_axes(ax, scene)
     start = scene.traj_m[0]
-    ax.scatter(start[:, 0], start[:, 1], s=10, c="tab:blue", edgecolors="none",
+    ax.scatter(start[:, 0], start[:, 1], s=marker_size(scene.n, 10), c="tab:blue",
+               edgecolors="none",
                label="UAV start")
     _spill(ax, scene)
     w, h = scene.size_m
@@ -91,16 +94,27 @@ def scenario_figure(scene: Scene):
     return fig
 
 
-def _paths(ax, xy: np.ndarray, legend: bool) -> None:
-    from matplotlib.collections import LineCollection
+MAX_PATHS = 200  # a map of more agents draws the paths and starts of this many
 
-    segs = [xy[:, i][np.isfinite(xy[:, i, 0])] for i in range(xy.shape[1])]
+
+def marker_size(n: int, base: float) -> float:
+    """Marker area for n agents: `base` up to MAX_PATHS agents, smaller above."""
+    return max(1.0, base * min(1.0, MAX_PATHS / max(n, 1)) ** 0.5)
+
+
+def _paths(ax, xy: np.ndarray, legend: bool) -> None:
+    n = xy.shape[1]
+    shown = np.unique(np.linspace(0, n - 1, min(n, MAX_PATHS)).round().astype(int))
+    sub = xy[:, shown]
+    of = f" ({shown.size} of {n})" if shown.size < n else ""
+    segs = [sub[:, i][np.isfinite(sub[:, i, 0])] for i in range(sub.shape[1])]
     ax.add_collection(LineCollection(segs, lw=0.5, alpha=0.55, colors="tab:blue", zorder=2,
-                                     label="path" if legend else None))
+                                     label=f"path{of}" if legend else None,
+                                     rasterized=sub[..., 0].size > RASTER_POINTS))
     ends = _last_known(xy)
-    ax.scatter(xy[0, :, 0], xy[0, :, 1], s=9, facecolors="none", edgecolors="tab:blue", lw=0.6,
-               label="start" if legend else None, zorder=3)
-    ax.scatter(ends[:, 0], ends[:, 1], s=6, c="k", edgecolors="none",
+    ax.scatter(sub[0, :, 0], sub[0, :, 1], s=9, facecolors="none", edgecolors="tab:blue",
+               lw=0.6, label=f"start{of}" if legend else None, zorder=3)
+    ax.scatter(ends[:, 0], ends[:, 1], s=marker_size(n, 6), c="k", edgecolors="none",
                label="end" if legend else None, zorder=3)
 
 
@@ -167,13 +181,15 @@ def animate(scene: Scene, folder: Path, stem: str = "animation", max_frames: int
     _spill(ax, scene)
     fig.suptitle(scene.title("Swarm"))
     xy = scene.traj_m
-    dots = ax.scatter(xy[0, :, 0], xy[0, :, 1], s=10, c="tab:blue", edgecolors="none",
+    dots = ax.scatter(xy[0, :, 0], xy[0, :, 1], s=marker_size(scene.n, 10), c="tab:blue",
+                      edgecolors="none",
                       label="UAV", zorder=3)
-    tails = ax.plot(xy[:1, :, 0], xy[:1, :, 1], lw=0.5, alpha=0.5, c="tab:blue")
+    tails = LineCollection([], lw=0.5, alpha=0.5, colors="tab:blue")  # the last 5 rounds
+    ax.add_collection(tails)
     _legend_below(fig, ax)
     # the frame's state above the map, off the data
     text = ax.set_title("round 0", fontsize=7.5, color="0.1")
-    moving = [*tails, dots, text]
+    moving = [tails, dots, text]
     fig.canvas.draw()  # lay out once with every artist, then freeze the layout
     fig.set_layout_engine("none")
     for a in moving:
@@ -181,9 +197,7 @@ def animate(scene: Scene, folder: Path, stem: str = "animation", max_frames: int
 
     def draw(t: int) -> None:
         dots.set_offsets(xy[t])
-        lo = max(0, t - 5)
-        for i, line in enumerate(tails):
-            line.set_data(xy[lo:t + 1, i, 0], xy[lo:t + 1, i, 1])
+        tails.set_segments(list(np.swapaxes(xy[max(0, t - 5):t + 1], 0, 1)))
         text.set_text(f"round {t}   within {scene.radius_m:g} m: {scene.within[t]:.0%}   "
                       f"transmissions: {int(round(scene.tx_cum[t])):,}")
 
