@@ -105,7 +105,10 @@ def test_plot_redraws_a_folder_from_its_files(sim_dir: Path, tmp_path: Path) -> 
         p.unlink()
     r = mavswarm("plot", str(copy), "--frames", "10", "--quiet")
     assert r.returncode == 0, r.stderr
-    assert r.stdout.startswith("redrew 9 files")  # 4 figures x (PNG, PDF) + GIF
+    from matplotlib import animation
+
+    mp4 = animation.writers.is_available("ffmpeg")
+    assert r.stdout.startswith(f"redrew {9 + mp4} files")  # 4 figures x (PNG, PDF) + GIF
     _check_figure_files(copy, ["convergence", "scenario_map", "trajectory_map"])
     assert abs((copy / "trajectory_map.png").stat().st_size - before) < 0.05 * before
     with Image.open(copy / "animation.gif") as gif:
