@@ -3,6 +3,7 @@ plain round lines off a terminal, the closing line, and the run's maps and anima
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -26,10 +27,12 @@ def test_run_reports_phases_rounds_and_draws_its_figures(tmp_path: Path) -> None
     path = tmp_path / "m.yaml"
     path.write_text(MISSION)
     out = tmp_path / "run"
+    env = {**os.environ, "MAVSWARM_CHECK_FIGURES": "1"}  # figure rule breaks warn on stderr
     r = subprocess.run([sys.executable, "-m", "mavswarm", "run", str(path), "--out", str(out)],
-                       capture_output=True, text=True, timeout=280, cwd=ROOT)
+                       capture_output=True, text=True, timeout=280, cwd=ROOT, env=env)
     assert r.returncode == 0, r.stderr
     err = r.stderr
+    assert "FigureLayoutWarning" not in err
     assert "\r" not in err
     lines = err.splitlines()
     startup = [ln for ln in lines if ln.startswith("start-up:")]

@@ -123,8 +123,10 @@ def test_plot_refuses_a_folder_that_is_not_an_output(tmp_path: Path) -> None:
     assert r.returncode == 2 and "expected a JSON object" in r.stderr
 
 
-def test_every_figure_keeps_the_paper_rules(sim_dir: Path, tmp_path: Path) -> None:
+def test_every_figure_keeps_the_paper_rules(sim_dir: Path, tmp_path: Path,
+                                            monkeypatch: pytest.MonkeyPatch) -> None:
     """Redraw with layout warnings as errors: width, legends off the data, fonts, log ticks."""
+    monkeypatch.setenv("MAVSWARM_CHECK_FIGURES", "1")
     out = tmp_path / "exp"
     r = mavswarm("experiment", "bs-vs-dt", "--runs", "2", "--out", str(out), "--quiet")
     assert r.returncode == 0, r.stderr

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -9,7 +10,7 @@ import numpy as np
 from matplotlib import animation
 from matplotlib.collections import LineCollection
 
-from mavswarm.plots.style import COLUMN_IN, PNG_DPI, figure, pyplot, save
+from mavswarm.plots.style import COLUMN_IN, figure, pyplot, save
 
 RASTER_POINTS = 100_000  # more path points than this are rasterized in the PDF (size)
 SCHEME_NAMES = {"dt": "DT", "bs": "BS", "d2d": "D2D"}
@@ -202,62 +203,65 @@ def animate(scene: Scene, folder: Path, stem: str = "animation", max_frames: int
                       f"transmissions: {int(round(scene.tx_cum[t])):,}")
 
     frames = [int(t) for t in frame_rounds(xy.shape[0] - 1, max_frames)]
-    writers: list[tuple[Path, animation.AbstractMovieWriter, int]] = [
-        (Path(folder) / f"{stem}.gif", _BlitPillowWriter(moving, fps=fps), dpi)]
+    writers: list[tuple[Path, animation.AbstractMovieWriter]] = [
+        (Path(folder) / f"{stem}.gif", _PillowFrames(fps=fps))]
     if animation.writers.is_available("ffmpeg"):
-        writers.append((Path(folder) / f"{stem}.mp4", _BlitFFMpegWriter(moving, fps=fps),
-                        PNG_DPI // 2))
-    for path, writer, wdpi in writers:
-        with writer.saving(fig, str(path), wdpi):
-            for t in frames:
-                draw(t)
-                writer.grab_frame()
+        writers.append((Path(folder) / f"{stem}.mp4", _FFMpegFrames(fps=fps)))
+    with contextlib.ExitStack() as stack:
+        for path, writer in writers:
+            stack.enter_context(writer.saving(fig, str(path), dpi))
+        blit = _Blitter(fig, moving, dpi)
+        for t in frames:
+            draw(t)
+            rgba, size = blit.frame()
+            for _, writer in writers:
+                writer.add_frame(rgba, size)
     plt.close(fig)
-    return [p for p, _, _ in writers]
+    return [p for p, _ in writers]
 
 
-def _blit_rgba(writer, moving: list) -> tuple[bytes, tuple[int, int]]:
-    """The figure as RGBA bytes (and width, height) at the writer's dpi: the background
-    rendered once, the moving artists blitted onto it."""
-    fig = writer.fig
-    if writer._bg is None:
-        fig.set_dpi(writer.dpi)
+class _Blitter:
+    """Frames of `fig` as RGBA bytes at `dpi`: everything but the moving artists rendered
+    once, the moving artists drawn onto a copy of that background for each frame."""
+
+    def __init__(self, fig, moving: list, dpi: float) -> None:
+        self.fig, self.moving = fig, moving
+        fig.set_dpi(dpi)
         fig.canvas.draw()  # animated artists are left out of a full draw
-        writer._bg = fig.canvas.copy_from_bbox(fig.bbox)
-    fig.canvas.restore_region(writer._bg)
-    for a in moving:
-        a.axes.draw_artist(a)
-    buf = np.asarray(fig.canvas.buffer_rgba())
-    return buf.tobytes(), (buf.shape[1], buf.shape[0])
+        self.background = fig.canvas.copy_from_bbox(fig.bbox)
+
+    def frame(self) -> tuple[bytes, tuple[int, int]]:
+        """The current frame and its (width, height) in pixels."""
+        self.fig.canvas.restore_region(self.background)
+        for a in self.moving:
+            a.axes.draw_artist(a)
+        buf = np.asarray(self.fig.canvas.buffer_rgba())
+        return buf.tobytes(), (buf.shape[1], buf.shape[0])
 
 
-class _BlitPillowWriter(animation.PillowWriter):
-    """matplotlib's Pillow (GIF) writer, fed by blitting (see `_blit_rgba`)."""
+class _PillowFrames(animation.PillowWriter):
+    """matplotlib's Pillow (GIF) writer, fed ready frames; a fast 64-colour octree palette
+    per frame (the map has few colours)."""
 
-    def __init__(self, moving: list, **kw: object) -> None:
-        super().__init__(**kw)
-        self.moving, self._bg = moving, None
-
-    def grab_frame(self, **savefig_kwargs: object) -> None:
+    def add_frame(self, rgba: bytes, size: tuple[int, int]) -> None:
         from PIL import Image
 
-        rgba, size = _blit_rgba(self, self.moving)
-        self._frames.append(Image.frombuffer("RGBA", size, rgba, "raw", "RGBA", 0, 1)
-                            .convert("RGB"))
+        im = Image.frombuffer("RGBA", size, rgba, "raw", "RGBA", 0, 1).convert("RGB")
+        self._frames.append(im.quantize(colors=64, method=Image.Quantize.FASTOCTREE,
+                                        dither=Image.Dither.NONE))
 
 
-class _BlitFFMpegWriter(animation.FFMpegWriter):
-    """matplotlib's ffmpeg pipe writer (MP4, H.264), fed by blitting."""
+class _FFMpegFrames(animation.FFMpegWriter):
+    """matplotlib's ffmpeg pipe writer (MP4, H.264), fed ready RGBA frames."""
 
-    def __init__(self, moving: list, **kw: object) -> None:
+    def __init__(self, **kw: object) -> None:
         # h264 wants even frame sizes: pad by one pixel where the figure's size is odd
         super().__init__(codec="h264", extra_args=["-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2"],
                          **kw)
         self.frame_format = "rgba"
-        self.moving, self._bg = moving, None
 
-    def grab_frame(self, **savefig_kwargs: object) -> None:
-        self._proc.stdin.write(_blit_rgba(self, self.moving)[0])
+    def add_frame(self, rgba: bytes, size: tuple[int, int]) -> None:
+        self._proc.stdin.write(rgba)
 
 
 def save_maps(scene: Scene, folder: Path, animation_frames: int = 120) -> list[Path]:

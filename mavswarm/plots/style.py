@@ -100,12 +100,15 @@ def layout_problems(fig) -> list[str]:
 def save(fig, folder: Path, stem: str) -> list[Path]:
     """Write `stem`.png (PNG_DPI) and `stem`.pdf into `folder`, close the figure.
 
-    Warns (FigureLayoutWarning) about anything `layout_problems` finds.
+    With MAVSWARM_CHECK_FIGURES=1 in the environment (the tests set it), warns
+    (FigureLayoutWarning) about anything `layout_problems` finds.
     """
+    import os
     import warnings
 
-    for problem in layout_problems(fig):
-        warnings.warn(f"{stem}: {problem}", FigureLayoutWarning, stacklevel=2)
+    if os.environ.get("MAVSWARM_CHECK_FIGURES") == "1":
+        for problem in layout_problems(fig):
+            warnings.warn(f"{stem}: {problem}", FigureLayoutWarning, stacklevel=2)
     paths = []
     for ext in FORMATS:
         path = Path(folder) / f"{stem}.{ext}"
