@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -54,7 +55,11 @@ def sim_dir(tmp_path_factory) -> Path:
 def _check_figure_files(folder: Path, stems: list[str]) -> None:
     for stem in stems:
         png, pdf = folder / f"{stem}.png", folder / f"{stem}.pdf"
-        assert pdf.read_bytes()[:5] == b"%PDF-", stem
+        data = pdf.read_bytes()
+        assert data[:5] == b"%PDF-", stem
+        box = re.search(rb"/MediaBox \[ *0 +0 +([\d.]+) +([\d.]+) *\]", data)
+        assert box and min(abs(float(box[1]) - 72 * w) for w in (COLUMN_IN, DOUBLE_IN)) < 1
+        assert b"/FontFile2" in data  # TrueType fonts embedded (no Type 3)
         with Image.open(png) as im:
             dpi = im.info["dpi"][0]
             assert dpi >= 200, (stem, dpi)

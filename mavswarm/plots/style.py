@@ -114,6 +114,7 @@ def save(fig, folder: Path, stem: str) -> list[Path]:
         path = Path(folder) / f"{stem}.{ext}"
         fig.savefig(path, dpi=PNG_DPI if ext == "png" else None,
                     metadata={"Creator": "mavswarm"} if ext == "pdf" else None)
+        fig.set_layout_engine("none")  # laid out once: the next format reuses the positions
         paths.append(path)
     pyplot().close(fig)
     return paths
