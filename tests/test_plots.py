@@ -128,6 +128,21 @@ def test_plot_refuses_a_folder_that_is_not_an_output(tmp_path: Path) -> None:
     assert r.returncode == 2 and "expected a JSON object" in r.stderr
 
 
+def test_plot_refuses_damaged_files_naming_them(sim_dir: Path, tmp_path: Path) -> None:
+    copy = tmp_path / "copy"
+    shutil.copytree(sim_dir, copy)
+    traj = copy / "trajectories.csv"
+    traj.write_text("run,round,agent,x_m,y_m\n0,1000000000000,0,1.0,2.0\n")
+    r = mavswarm("plot", str(copy), "--frames", "0")
+    assert r.returncode == 2 and "trajectories.csv" in r.stderr and "round" in r.stderr
+    traj.write_text("run,round,agent,x_m,y_m\n0,0,nan,1.0,2.0\n")
+    r = mavswarm("plot", str(copy), "--frames", "0")
+    assert r.returncode == 2 and "agent" in r.stderr
+    (copy / "rounds.csv").write_text("round,mean_distance_m\n0,oops\n")
+    r = mavswarm("plot", str(copy), "--frames", "0")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+
+
 def test_every_figure_keeps_the_paper_rules(sim_dir: Path, tmp_path: Path,
                                             monkeypatch: pytest.MonkeyPatch) -> None:
     """Redraw with layout warnings as errors: width, legends off the data, fonts, log ticks."""

@@ -97,14 +97,34 @@ def _scheme_title(mission: dict) -> str:
            f"N = {mission['agents']['count']}"
 
 
-def traj_array(table: dict[str, np.ndarray], agent_col: str, n: int) -> np.ndarray:
-    """(T+1, n, 2) positions from long-format rows (round, agent, x_m, y_m); NaN if absent."""
+def traj_array(table: dict[str, np.ndarray], agent_col: str, n: int, rounds_max: int,
+               where: Path) -> np.ndarray:
+    """(T+1, n, 2) positions from long-format rows (round, agent, x_m, y_m); NaN if absent.
+
+    Rounds must be integers in [0, rounds_max] and agents in [0, n): PlotError otherwise (a
+    damaged or hostile file must not make us allocate without bound).
+    """
+    for col, hi in (("round", rounds_max), (agent_col, n - 1)):
+        v = table.get(col)
+        if v is None:
+            raise PlotError(f"{where}: no column {col}")
+        if v.size and not (np.all(np.isfinite(v)) and np.all(v == np.round(v))
+                           and v.min() >= 0 and v.max() <= hi):
+            raise PlotError(f"{where}: column {col} must hold integers 0..{hi}")
     rounds = table["round"].astype(int)
     agents = table[agent_col].astype(int)
     out = np.full((rounds.max() + 1 if rounds.size else 1, n, 2), np.nan)
     out[rounds, agents, 0] = table["x_m"]
     out[rounds, agents, 1] = table["y_m"]
     return out
+
+
+def _limits(mission: dict, where: Path) -> tuple[int, int]:
+    """(agents, rounds) of the mission in summary.json, checked to be sane."""
+    n, t = mission["agents"]["count"], mission["rounds"]
+    if not all(isinstance(v, int) and 1 <= v <= 10_000_000 for v in (n, t)) or n * t > 5e8:
+        raise PlotError(f"{where}: mission agents.count {n!r} / rounds {t!r} out of range")
+    return n, t
 
 
 # ---- simulate -----------------------------------------------------------------------------
@@ -123,10 +143,13 @@ def draw_simulate(folder: Path, summary: dict, animation_frames: int = 120) -> l
     if not traj_path.exists():
         return paths
     traj, per_run = read_numeric(traj_path), read_table(per_run_path)
-    n = int(mission["agents"]["count"])
-    for k, run in enumerate(np.unique(traj["run"]).astype(int)):
+    n, t_max = _limits(mission, folder / "summary.json")
+    runs_kept = np.unique(traj["run"]) if "run" in traj else np.zeros(0)
+    if runs_kept.size > 1000 or not np.all(np.isfinite(runs_kept)):
+        raise PlotError(f"{traj_path}: column run must hold at most 1000 run indices")
+    for k, run in enumerate(runs_kept.astype(int)):
         sel = traj["run"] == run
-        xy = traj_array({c: v[sel] for c, v in traj.items()}, "agent", n)
+        xy = traj_array({c: v[sel] for c, v in traj.items()}, "agent", n, t_max, traj_path)
         mine = per_run["run"] == run
         order = np.argsort(per_run["round"][mine])
         scene = Scene(size, spill, radius, xy, per_run["fraction_within"][mine][order],
@@ -159,12 +182,14 @@ def draw_live(folder: Path, summary: dict, animation_frames: int = 120) -> list[
     traj = read_numeric(folder / "trajectories.csv")
     if traj["round"].size == 0:
         return paths
-    xy = traj_array(traj, "vehicle", int(mission["agents"]["count"]))
-    t = rounds["round"].astype(int)
+    n, t_max = _limits(mission, folder / "summary.json")
+    xy = traj_array(traj, "vehicle", n, t_max, folder / "trajectories.csv")
+    t = rounds["round"]
+    keep = np.isfinite(t) & (t >= 0) & (t < xy.shape[0])
     within = np.full(xy.shape[0], np.nan)
     tx = np.zeros(xy.shape[0])
-    within[t] = rounds["within"]
-    tx[t] = _col(rounds, path, "model_tx_cum")
+    within[t[keep].astype(int)] = _col(rounds, path, "within")[keep]
+    tx[t[keep].astype(int)] = _col(rounds, path, "model_tx_cum")[keep]
     scene = Scene(size, spill, radius, xy, within, tx, mission["scheme"]["kind"],
                   f"{mission['name']}, live ({mode})")
     return paths + save_maps(scene, folder, animation_frames)
@@ -293,5 +318,9 @@ def redraw(folder: Path, animation_frames: int = 120) -> list[Path]:
             if kind == "experiment":
                 return draw_experiment(folder, summary)
             return draw_simulate(folder, summary, animation_frames)
+    except PlotError:
+        raise
     except KeyError as exc:
         raise PlotError(f"{folder}: summary.json or a CSV lacks {exc}") from None
+    except (TypeError, ValueError, IndexError) as exc:  # a damaged file, never a traceback
+        raise PlotError(f"{folder}: cannot draw from its files ({exc})") from None
