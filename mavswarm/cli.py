@@ -146,7 +146,23 @@ def _dispatch(args: argparse.Namespace) -> int:
         return 0
     from mavswarm.twin.server import run_mission
 
-    return run_mission(mission, out, progress=not args.quiet)
+    code = run_mission(mission, out, progress=not args.quiet)
+    _draw_run(out)
+    return code
+
+
+def _draw_run(out: Path) -> None:
+    """The live run's figures from its files, after the vehicles have landed; a failure to
+    draw (or a Ctrl-C while drawing) costs the figures, never the flight's exit code."""
+    from mavswarm.plots import PlotError, redraw
+
+    try:
+        redraw(out)
+    except (PlotError, OSError, ValueError) as exc:
+        print(f"mavswarm: warning: figures not drawn: {exc}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print("mavswarm: warning: figures not drawn (interrupted); `mavswarm plot "
+              f"{out}` draws them", file=sys.stderr)
 
 
 def _plot(args: argparse.Namespace) -> int:

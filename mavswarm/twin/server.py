@@ -151,22 +151,11 @@ async def _run(mission: Mission, out_dir: Path, progress: bool, opts: TwinOption
         ctx.close()
         folder.write_summary(build_summary(ctx))
         folder.close()
-        _draw(out_dir, ctx.progress)
         loop = asyncio.get_running_loop()
         for sig in installed:
             loop.remove_signal_handler(sig)
         ctx.progress.close()
         _print_outcome(ctx, out_dir)  # the closing line prints even with --quiet
-
-
-def _draw(out_dir: Path, progress: Progress) -> None:
-    """The run's figures from its files (a failure to draw never fails the flight)."""
-    from mavswarm.plots import PlotError, redraw
-
-    try:
-        redraw(out_dir)
-    except (PlotError, OSError, ValueError) as exc:
-        print(f"warning: figures not drawn: {exc}", file=sys.stderr)
 
 
 def _print_outcome(ctx, out_dir: Path) -> None:

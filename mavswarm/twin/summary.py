@@ -111,6 +111,6 @@ def build_summary(ctx: _Context) -> dict:
         "traffic": traffic_totals(ctx),
         "vehicles": vehicle_story(ctx),
         "files": ["summary.json", "rounds.csv", "trajectories.csv", "mission.tlog",
-                  "convergence.png/.pdf", "scenario_map.png/.pdf", "trajectory_map.png/.pdf",
-                  "animation.gif (.mp4 with ffmpeg)"],
+                  "figures drawn by `mavswarm run` / `mavswarm plot`: convergence, scenario_map,"
+                  " trajectory_map (.png/.pdf), animation.gif (.mp4 with ffmpeg)"],
     }
