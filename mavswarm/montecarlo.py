@@ -37,6 +37,8 @@ class SimResult:
     tx_to_target: np.ndarray
     final_pos_m: np.ndarray
     budget_stopped: np.ndarray | None = None  # (R,) True where budget_total ended the run
+    trajectories_m: np.ndarray | None = None  # (T+1, K, N, 2) float32: the first K runs
+    last_round: np.ndarray | None = None  # (R,) the last round each run executed
 
     @property
     def cum_tx(self) -> np.ndarray:
@@ -66,12 +68,15 @@ def simulate(
     run_offset: int = 0,
     on_round: Callable[[int], None] | None = None,
     on_positions: Callable[[int, np.ndarray], None] | None = None,
+    keep_trajectories: int = 0,
 ) -> SimResult:
     """Run `runs` Monte-Carlo runs (indices run_offset...) of `mission` with `seed`.
 
     `on_round(t)` is called after each round; `on_positions(t, pos)` with every run's
     positions (R,N,2) at the start (t = 0) and after each round (read-only; copy to keep).
     `budget_stopped` (R,) in the result marks runs the total budget stopped early.
+    `keep_trajectories` K: also keep every position of the first K runs (memory
+    (T+1) * K * N * 2 float32, independent of the number of runs).
     """
     tune_allocator()
     runs = mission.runs if runs is None else runs
@@ -92,6 +97,11 @@ def simulate(
     _record(curves, 0, metrics)
     if on_positions is not None:
         on_positions(0, pos)
+    keep = min(max(keep_trajectories, 0), runs)
+    traj = np.full((T + 1, keep, N, 2), np.nan, dtype=np.float32) if keep else None
+    last_round = np.full(runs, T, dtype=np.int64)
+    if traj is not None:
+        traj[0] = pos[:keep]
     for t in range(1, T + 1):
         if mission.metrics.stop_at_fraction:
             active &= curves["within"][t - 1] < mission.metrics.fraction
@@ -100,6 +110,9 @@ def simulate(
         state, pos = out.state, out.target_m
         stopped |= active & ~out.executed
         active &= out.executed
+        last_round = np.where(~active & (last_round == T), t - 1, last_round)
+        if traj is not None:
+            traj[t] = pos[:keep]
         d_hat, metrics = observe(pos, spill, sigma, _noise(rng, sigma, N), radius)
         tx[t] = out.tx
         spent += out.tx
@@ -112,7 +125,7 @@ def simulate(
     cum = np.cumsum(tx, axis=0)
     tx_reach = np.where(reach >= 0, cum[np.maximum(reach, 0), np.arange(runs)], -1)
     return SimResult(seed, ids, curves["mean_m"], curves["median_m"], curves["within"], tx,
-                     reach, tx_reach, pos, stopped)
+                     reach, tx_reach, pos, stopped, traj, last_round)
 
 
 def _noise(rng: BatchRng, sigma: float, agents: int) -> np.ndarray | None:

@@ -190,10 +190,12 @@ def median_or_never(values: np.ndarray) -> float | None:
 
 
 def pyplot() -> types.ModuleType:
-    """matplotlib's pyplot on the non-interactive Agg backend."""
-    import matplotlib
+    """matplotlib's pyplot on the non-interactive Agg backend (see mavswarm.plots.style)."""
+    from mavswarm.plots.style import pyplot as agg_pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    return agg_pyplot()
 
-    return plt
+
+def target_tag(fraction: float) -> str:
+    """The target fraction as a column-name suffix: 0.9 -> '90pct', 0.925 -> '92_5pct'."""
+    return f"{round(fraction * 100, 6):g}".replace(".", "_") + "pct"

@@ -140,41 +140,49 @@ def add_emulate_arguments(parser: argparse.ArgumentParser) -> None:
     g("--count", type=_positive(int, 65535), default=1, help="number of vehicles (default 1)")
     g("--origin", type=_floats(3, "lat,lon,alt", (90, 180, 10_000)),
       default=(47.397742, 8.545594, 488.0),
-      help="mission frame origin lat,lon,alt (deg, deg, m AMSL)")
+      help="mission frame origin lat,lon,alt (deg, deg, m AMSL) (default 47.397742,8.545594,488)")
     g("--speed-factor", type=_positive(float, 1000), default=1.0,
       help="simulated seconds per wall second, like PX4_SIM_SPEED_FACTOR (default 1)")
-    g("--lockstep", action="store_true", help="run as fast as the CPU allows")
+    g("--lockstep", action="store_true",
+      help="run as fast as the CPU allows (default: off, paced by --speed-factor)")
     g("--base-port", type=_port, default=14540, help="vehicle i sends to P + i (default 14540)")
     g("--listen-base-port", type=_port, default=None,
       help="vehicle i listens on L + i (default base port + 40)")
     dest = parser.add_mutually_exclusive_group().add_argument
-    dest("--udpin", action="store_true", help="answer whoever talks to a vehicle (no fixed dest)")
+    dest("--udpin", action="store_true",
+         help="answer whoever talks to a vehicle (no fixed dest; default: off)")
     dest("--gcs-port", type=_port, default=None,
          help="every vehicle sends to this one port, as PX4's GCS link sends to 14550 "
-              "(QGroundControl: --gcs-port 14550)")
+              "(QGroundControl: --gcs-port 14550; default: none, vehicle i sends to P + i)")
     g("--host", type=_ipv4, default="127.0.0.1",
       help="IPv4 address vehicles send to (default 127.0.0.1)")
     g("--bind-host", type=_ipv4, default=None,
       help="IPv4 address to bind (default: --host; 0.0.0.0 = all)")
     g("--seed", type=_seed, default=0, help="seed of sensor and GPS noise (default 0)")
     g("--control-port", type=_port, default=None,
-      help="UDP control socket on 127.0.0.1 for fault injection (see sim_backend.control)")
+      help="UDP control socket on 127.0.0.1 for fault injection (see sim_backend.control; "
+           "default: none)")
     g("--spill", type=_floats(2, "north,east", (1e6, 1e6)), default=(300.0, 400.0),
-      help="spill position north,east (m from origin)")
-    g("--sigma", type=_nonneg(1e6), default=1.0, help="sensor distance noise sigma (m)")
-    g("--sensor-rate", type=_nonneg(1000), default=1.0, help="CHEM reading rate (Hz, sim time)")
-    g("--gps-noise", type=_nonneg(1000), default=0.0, help="GPS position noise sigma (m)")
-    g("--layout", choices=("grid", "random"), default="grid", help="home layout")
-    g("--spacing", type=_nonneg(1e5), default=5.0, help="grid spacing of homes (m)")
+      help="spill position north,east (m from origin) (default 300,400)")
+    g("--sigma", type=_nonneg(1e6), default=1.0,
+      help="sensor distance noise sigma (m) (default 1)")
+    g("--sensor-rate", type=_nonneg(1000), default=1.0,
+      help="CHEM reading rate (Hz, sim time) (default 1)")
+    g("--gps-noise", type=_nonneg(1000), default=0.0,
+      help="GPS position noise sigma (m) (default 0)")
+    g("--layout", choices=("grid", "random"), default="grid", help="home layout (default grid)")
+    g("--spacing", type=_nonneg(1e5), default=5.0, help="grid spacing of homes (m) (default 5)")
     key = parser.add_mutually_exclusive_group().add_argument
     key("--signing-key-file", type=_key_file, default=None, dest="signing_key", metavar="PATH",
-        help="MAVLink 2 signing: a file only you can read (chmod 600) holding 64 hex digits")
+        help="MAVLink 2 signing: a file only you can read (chmod 600) holding 64 hex digits "
+             "(default: none, unsigned)")
     key("--signing-key-env", type=_key_env, default=None, dest="signing_key", metavar="NAME",
-        help="MAVLink 2 signing: an environment variable holding 64 hex digits")
+        help="MAVLink 2 signing: an environment variable holding 64 hex digits (default: none)")
     g("--datalink-loss-action", type=int, choices=(0, 1, 2, 3), default=0,
-      help="NAV_DLL_ACT: 0 off (PX4 SITL default), 1 hold, 2 RTL, 3 land")
+      help="NAV_DLL_ACT: 0 off (PX4 SITL default), 1 hold, 2 RTL, 3 land (default 0)")
     g("--stream-rate", type=_stream_rate, action="append", default=[], metavar="NAME=HZ",
-      help="default rate of a stream, e.g. VFR_HUD=4 or ATTITUDE=0 (repeatable)")
+      help="default rate of a stream, e.g. VFR_HUD=4 or ATTITUDE=0 (repeatable; default: "
+      "PX4's rates)")
     g("--duration", type=_positive(float, 1e7), default=None,
       help="stop after this many wall seconds (default: run until SIGINT/SIGTERM)")
 

@@ -25,12 +25,13 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavswarm.mission import Mission
+from mavswarm.progress import Progress
 from mavswarm.signing import unsigned_warning
 from mavswarm.twin.fleet_io import FleetIO, LinkOpenError
 from mavswarm.twin.frames import mission_origin
 from mavswarm.twin.link import Traffic
 from mavswarm.twin.results import RunFolder
-from mavswarm.twin.rounds import NoVehiclesError, RoundLoop, RoundsResult
+from mavswarm.twin.rounds import NoVehiclesError, RoundLoop, RoundsResult, live_progress_every
 from mavswarm.twin.startup import startup_failures
 from mavswarm.twin.summary import build_summary, closing_line
 from mavswarm.twin.tlog import TlogWriter
@@ -179,8 +180,8 @@ async def _run(mission: Mission, out_dir: Path, progress: bool, opts: TwinOption
         loop = asyncio.get_running_loop()
         for sig in installed:
             loop.remove_signal_handler(sig)
-        if progress and ctx.folder is not None:
-            print(file=sys.stderr)
+        ctx.progress.close()
+        if ctx.folder is not None:  # the closing line prints even with --quiet
             print(closing_line(ctx, out_dir))
 
 
@@ -189,8 +190,9 @@ class _Context:
 
     def __init__(self, mission: Mission, out_dir: Path, opts: TwinOptions, progress: bool,
                  stop: Stopper) -> None:
-        self.mission, self.out_dir, self.opts, self.progress, self.stop = (
-            mission, out_dir, opts, progress, stop)
+        self.mission, self.out_dir, self.opts, self.stop = mission, out_dir, opts, stop
+        self.progress = Progress(mission.rounds, "run", enabled=progress,
+                                 every=live_progress_every(mission))
         self.mode = "emulate" if mission.vehicles.emulate is not None else "connect"
         self.origin = mission_origin(mission.origin.lat_deg, mission.origin.lon_deg,
                                      mission.origin.alt_m)
@@ -327,7 +329,7 @@ class _Context:
         need = max(1, math.ceil(f.min_live_fraction * n - 1e-9))
         self.stage = "connecting"
         await twins.wait_phases(lambda s: s.ever_heard, f.connect_timeout_s,
-                                report=self._startup_progress)
+                                report=self._phases("start-up"))
         now = twins.clock.now()
         for s in twins.sessions:
             if not s.ever_heard:
@@ -338,7 +340,8 @@ class _Context:
                                                                      "answered", self.urls))
         self.stage = "start-up"
         await twins.wait_phases(settled, self.opts.startup_timeout_s,
-                                report=self._startup_progress)
+                                report=self._phases("start-up"))
+        self._phases("start-up")(final=True)
         now = twins.clock.now()
         for s in twins.sessions:
             if not settled(s):
@@ -354,15 +357,13 @@ class _Context:
             raise MissionAbortError(EXIT_FAILED, f"mission stopped: {exc}",
                                     "no vehicle left") from None
 
-    def _startup_progress(self) -> None:
-        if not self.progress:
-            return
-        ss = self.twins.sessions
-        heard = sum(s.ever_heard for s in ss)
-        ready = sum(s.ready for s in ss)
-        failed = sum(bool(s.failure) for s in ss)
-        print(f"\rstart-up: {heard}/{len(ss)} answered, {ready} ready, {failed} failed",
-              end="", file=sys.stderr, flush=True)
+    def _phases(self, stage: str):
+        """The progress hook of `wait_phases`: report the fleet's phases in `stage`."""
+        def report(final: bool = False) -> None:
+            ss = self.twins.sessions
+            self.progress.phases(stage, [s.phase.value for s in ss],
+                                 lost=sum(s.lost for s in ss), final=final)
+        return report
 
     async def _land(self) -> None:
         """Land every vehicle that flew; retry until all are confirmed down, the landing
@@ -378,7 +379,7 @@ class _Context:
         timeout = self.opts.land_wait_s
         timeout = self.mission.flight.land_timeout_s if timeout is None else timeout
         waiter = asyncio.ensure_future(twins.wait_phases(down, timeout,
-                                                         report=self._landing_progress))
+                                                         report=self._phases("landing")))
         hard = asyncio.ensure_future(self.stop.hard.wait())
         try:
             await asyncio.wait({waiter, hard}, return_when=asyncio.FIRST_COMPLETED)
@@ -386,12 +387,6 @@ class _Context:
             for t in (waiter, hard):
                 t.cancel()
             twins.send_due()  # flush the last commands
-
-    def _landing_progress(self) -> None:
-        if self.progress:
-            n = sum(down(s) for s in self.twins.sessions)
-            print(f"\rlanding: {n}/{len(self.twins.sessions)} confirmed down", end="",
-                  file=sys.stderr, flush=True)
 
     def _judge_landing(self, code: int) -> int:
         """Record end states; a vehicle not confirmed down makes a clean exit non-zero."""
@@ -409,13 +404,10 @@ class _Context:
         return code if code else EXIT_NOT_DOWN
 
     def _write_outputs(self) -> None:
-        """Final summary.json, PNG, file close; a write failure is reported, not raised."""
+        """Final summary.json, file close (figures: the CLI draws them from the files); a write failure is reported, not raised."""
         if self.folder is None:
             return
         try:
-            if self.loop is not None:
-                self.folder.plot(self.mission.metrics.arrival_radius_m,
-                                 f"{self.mission.name}: live ({self.mode})")
             self.folder.write_summary(build_summary(self))
         except OSError as exc:
             if not self.exit_code:
