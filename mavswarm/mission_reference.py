@@ -86,6 +86,9 @@ KEYS: dict[str, Doc] = {
                               "would exceed this; null = none", "null or >= 0", (-1,)),
     "scheme.channel.loss": _d("probability that one transmission is lost (still spent)",
                               "0 .. 1", (-0.1, 1.5)),
+    "scheme.params": _d("a plug-in scheme's own parameters (a mapping, validated by the "
+                        "scheme; see docs/schemes.md); null for d2d / bs / dt",
+                        "null or a mapping"),
     "scheme.channel.d2d_edge_loss": _d("d2d only: loss at the edge of the radius, growing as "
                                        "(d / r)^2 from `loss`; null = constant `loss`",
                                        "null or 0 .. 1", (2.0,)),
@@ -112,6 +115,17 @@ KEYS: dict[str, Doc] = {
                                   "2 Hz)", ">= 2", (1.0,)),
     "flight.heartbeat_timeout_s": _d("live: a vehicle silent this long is lost", GT0),
     "flight.connect_timeout_s": _d("live: wait for every vehicle's first heartbeat", GT0),
+    "flight.max_alt_m": _d("live: ceiling above home; a mission whose top altitude layer "
+                           "exceeds it is refused before anything flies", "0 < h <= 10000",
+                           (0, 20000)),
+    "flight.altitude_layers": _d("live: vehicles cycle through this many layers (shared layers "
+                                 "need horizontal separation in a real flight); null = one "
+                                 "layer per vehicle", "null or 1 .. 1000", (0, 1001)),
+    "flight.min_live_fraction": _d("live: below this fraction of the swarm ready after start-up "
+                                   "the mission lands what flew and exits non-zero",
+                                   "0 .. 1", (-0.1, 1.5)),
+    "flight.land_timeout_s": _d("live: how long landing is retried until every vehicle is "
+                                "confirmed landed and disarmed", "0 < t <= 3600", (0, 4000)),
     "vehicles.emulate": _d("fly the embedded PX4-like emulator, one vehicle per agent on "
                            "loopback (the default); give either `emulate` or `connect`"),
     "vehicles.emulate.speed_factor": _d("emulator: simulated seconds per wall second", GT0),
@@ -127,11 +141,19 @@ KEYS: dict[str, Doc] = {
     "vehicles.connect[].sysid": _d("MAVLink system id on a shared link (a radio or "
                                    "mavlink-router); null = learnt from the first heartbeat",
                                    "null or 1 .. 255", (0, 256)),
+    "vehicles.connect[].compid": _d("component id of the vehicle's autopilot: telemetry from "
+                                    "other components is dropped (counted)", "1 .. 255",
+                                    (0, 256)),
     "gcs_forward": _d("mirror all traffic to a ground station URL, e.g. "
                       "`udpout:127.0.0.1:14550` (QGroundControl); null = off",
                       "null or a link URL"),
-    "signing_key": _d("MAVLink 2 signing key on every link; never written to any output; "
-                      "null = unsigned", "null or 64 hex digits", ("abc",)),
+    "signing_key_file": _d("MAVLink 2 signing: a file only you can read (mode 0600) holding the "
+                           "key as 64 hex digits (relative to the mission's folder); the key is "
+                           "never written to any output, only its fingerprint; null = unsigned",
+                           "null or a private regular file", ("/nonexistent/key",)),
+    "signing_key_env": _d("MAVLink 2 signing: the environment variable holding the key as 64 "
+                          "hex digits (instead of signing_key_file); null = unsigned",
+                          "null or a set variable", ("MAVSWARM_NO_SUCH_VARIABLE_SET",)),
 }
 
 UNITS = (("_m2_s", "m^2/s"), ("_g_s", "g/s"), ("_m_s", "m/s"), ("_hz", "Hz"), ("_deg", "deg"),
@@ -284,7 +306,7 @@ def effective(mission: Mission) -> list[tuple[str, object, bool]]:
     return [(k, v, defaults.get(k, object()) == v) for k, v in values.items()]
 
 
-SECRET_KEYS = ("signing_key",)
+SECRET_KEYS = ("signing_key", "signing_key_file", "signing_key_env")
 
 
 def _shown(key: str, value: object) -> str:

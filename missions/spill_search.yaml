@@ -35,6 +35,7 @@ scheme:
   budget_per_round: null
   budget_total: null
   channel: {loss: 0.0, d2d_edge_loss: null}   # per-transmission loss probability
+  params: null          # a plug-in scheme's own parameters (docs/schemes.md)
 
 metrics:
   arrival_radius_m: 10.0
@@ -51,6 +52,10 @@ flight:                  # live flights only
   setpoint_rate_hz: 10.0
   heartbeat_timeout_s: 3.0
   connect_timeout_s: 20.0
+  max_alt_m: 120.0       # ceiling above home: a mission whose top layer exceeds it is refused
+  altitude_layers: null  # N: vehicles cycle through N layers (null = one layer per vehicle)
+  min_live_fraction: 0.9 # below this fraction ready after start-up: land what flew, exit 2
+  land_timeout_s: 120.0  # landing is retried until every vehicle is confirmed down, this long
 
 vehicles:
   emulate: {speed_factor: 20.0, lockstep: false, physics_hz: 50.0, gps_noise_m: 0.0}

@@ -91,12 +91,15 @@ def test_spill_search_shows_every_key_with_its_default() -> None:
 
 def test_mission_command_checks_a_file_and_never_prints_the_key(tmp_path) -> None:
     key = "ab" * 32
+    key_file = tmp_path / "swarm.key"
+    key_file.write_text(key + "\n")
+    key_file.chmod(0o600)
     path = tmp_path / "m.yaml"
-    path.write_text(f"agents: {{count: 3}}\nsigning_key: '{key}'\n")
+    path.write_text("agents: {count: 3}\nsigning_key_file: swarm.key\n")
     r = subprocess.run([sys.executable, "-m", "mavswarm", "mission", str(path)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
-    assert "agents.count" in r.stdout and "(set)" in r.stdout
+    assert "agents.count" in r.stdout and "(set, not shown)" in r.stdout
     assert key not in r.stdout + r.stderr
     assert "valid, 2 of" in r.stdout
     path.write_text("agents: {count: 0}\n")

@@ -404,7 +404,8 @@ class _Context:
         return code if code else EXIT_NOT_DOWN
 
     def _write_outputs(self) -> None:
-        """Final summary.json, file close (figures: the CLI draws them from the files); a write failure is reported, not raised."""
+        """Final summary.json, file close; a write failure is reported, not raised (the CLI
+        draws the figures from the files)."""
         if self.folder is None:
             return
         try:
