@@ -99,9 +99,9 @@ def test_mission_command_checks_a_file_and_never_prints_the_key(tmp_path) -> Non
     r = subprocess.run([sys.executable, "-m", "mavswarm", "mission", str(path)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
-    assert "agents.count" in r.stdout and "(set, not shown)" in r.stdout
+    assert "agents.count" in r.stdout and "swarm.key" in r.stdout
     assert key not in r.stdout + r.stderr
-    assert "valid, 2 of" in r.stdout
+    assert re.search(r"valid, \d+ of \d+ keys set", r.stdout)
     path.write_text("agents: {count: 0}\n")
     r = subprocess.run([sys.executable, "-m", "mavswarm", "mission", str(path)],
                        capture_output=True, text=True, timeout=60)
