@@ -34,9 +34,11 @@ def add_sweep_parser(sub: argparse._SubParsersAction, count: Callable[[str], int
     p = sub.add_parser("sweep", help="a grid of missions x Monte-Carlo runs on Dask "
                                      "(resumable; CIs, curves, plots)")
     p.add_argument("sweep", type=Path, metavar="SWEEP.yaml")
-    p.add_argument("--out", type=Path, help="output folder (run again into it to resume)")
+    p.add_argument("--out", type=Path, help="output folder; run again into it to resume "
+                   "(default: a new folder runs/sweep-<time>-<pid>)")
     add_dask_arguments(p, count)
-    p.add_argument("--runs", type=count, help="Monte-Carlo runs per cell (overrides the file)")
+    p.add_argument("--runs", type=count,
+                   help="Monte-Carlo runs per cell (default: the sweep file's `runs`)")
     p.add_argument("--no-plots", action="store_true", help="tables only (redraw later from "
                    "the CSV files)")
 
@@ -58,5 +60,12 @@ def report_run(call: Callable[[], object], interrupted: type[Exception]) -> int:
         print(f"mavswarm: {exc}", file=sys.stderr)
         return exc.code  # type: ignore[attr-defined]
     print(f"wrote {res.out}: {len(res.cells)} cells, {res.computed_runs} runs computed, "  # type: ignore[attr-defined]
-          f"{res.reused_runs} reused")  # type: ignore[attr-defined]
+          f"{res.reused_runs} reused, {_target(res.sweep)}")  # type: ignore[attr-defined]
     return 0
+
+
+def _target(sw) -> str:
+    """The target the cells ask for: 'target 90% within 10 m' (or each distinct one)."""
+    targets = sorted({(c.mission.metrics.fraction, c.mission.metrics.arrival_radius_m)
+                      for c in sw.cells})
+    return "target " + " / ".join(f"{f:.0%} within {r:g} m" for f, r in targets)

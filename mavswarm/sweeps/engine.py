@@ -185,7 +185,9 @@ def _client(client: Any, scheduler: str | None, workers: int | None) -> Iterator
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address=":0", scheduler_kwargs={"dashboard": False},
                       preload=["mavswarm.sweeps.worker_setup"],
-                      silence_logs=logging.ERROR) as cluster, \
+                      # CRITICAL: a worker's heartbeat racing the scheduler's shutdown logs an
+                      # ERROR traceback; task errors still reach the client through futures
+                      silence_logs=logging.CRITICAL) as cluster, \
             Client(cluster) as cl:
         yield cl
 
