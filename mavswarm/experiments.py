@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from mavswarm.sweeps.plots import COLUMN_IN, SweepData, save, style
+from mavswarm.plots.style import plain_log
+from mavswarm.sweeps.plots import COLUMN_IN, OUTSIDE, SweepData, save, style
 
 SWEEPS_DIR = Path(__file__).resolve().parents[1] / "missions" / "sweeps"
 EXPERIMENTS = ("d2d-vs-bs", "bs-vs-dt", "loss")
@@ -88,9 +89,10 @@ def plot_d2d_vs_bs(data: SweepData) -> list[Path]:
             for c in dt:
                 _curve(ax, data, c, None, "DT", "k--")
             ax.set_yscale("log")
+            plain_log(ax, "y")
             ax.set_title(title, loc="left")
             ax.set_ylabel("mean distance to spill (m)")
-            ax.legend(ncol=2)
+            ax.legend(**OUTSIDE)
         axes[1].set_xlabel("round (bands: 5-95% of runs)")
         fig.tight_layout()
         return save(fig, data.out, "d2d_vs_bs")
@@ -115,10 +117,12 @@ def plot_bs_vs_dt(data: SweepData) -> list[Path]:
                         n = data.cell_values(c)["agents.count"]
                         _curve(ax, data, c, data.curves[c]["mean_cum_tx"], f"I = {n}")
                 ax.set_xscale("log")
+                plain_log(ax, "x")
                 ax.set_yscale("log")
+                plain_log(ax, "y")
                 ax.set_title(f"{title}, budget {stem.replace('_', ' ')}", loc="left")
                 ax.set_ylabel("mean distance to spill (m)")
-                ax.legend(ncol=2)
+                ax.legend(**OUTSIDE)
             axes[1].set_xlabel("radio transmissions used (mean over runs)")
             fig.tight_layout()
             files += save(fig, data.out, f"comparison_bs_dt_{stem}")
@@ -150,9 +154,10 @@ def plot_loss(data: SweepData) -> list[Path]:
         axes[0].set_ylabel(f"median rounds to {frac}")
         axes[1].set_ylabel(f"median transmissions to {frac}")
         axes[1].set_yscale("log")
+        plain_log(axes[1], "y")
         axes[1].set_xlabel("per-transmission loss probability")
         axes[0].set_title("Lossy links, 50 agents (bands: 95% CI; missing = never)", loc="left")
-        axes[0].legend()
+        axes[0].legend(**OUTSIDE)
         fig.tight_layout()
         return save(fig, data.out, "loss")
 

@@ -64,6 +64,9 @@ def test_spill_search_mission_converges_live_and_dt_counts_equal_2i(tmp_path):
     assert t["decision_msgs"] == t["model_tx"] == 2 * n * (len(rows) - 1)
     assert t["background_msgs"] == t["rx_msgs"] + t["tx_msgs"] - t["decision_msgs"]
     assert not (tmp_path / "INCOMPLETE").exists()
+    from mavswarm.plots import redraw  # `mavswarm run` draws after landing; here by hand
+
+    redraw(tmp_path, animation_frames=0)
     assert (tmp_path / "convergence.png").stat().st_size > 1000
     assert len(read_tlog(tmp_path / "mission.tlog")) == t["tlog_frames"]
     assert all(v["phase"] == "done" and v["end_state"] == "landed" for v in s["vehicles"])

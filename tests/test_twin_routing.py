@@ -142,7 +142,7 @@ def test_gcs_on_the_forward_port_downloads_vehicle_3_params_and_sets_its_mode(tm
 
 
 @pytest.mark.timeout(180)
-def test_embedded_vehicles_talk_only_to_their_server(tmp_path):
+def test_embedded_vehicles_talk_only_to_their_server(tmp_path, monkeypatch):
     """3,000 HEARTBEATs at vehicle 1's port from a stranger: dropped by the vehicle, which
     keeps answering the server (nobody is lost)."""
     stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -160,7 +160,8 @@ def test_embedded_vehicles_talk_only_to_their_server(tmp_path):
         if t == 6:
             counters.update(fleet.counters(1))
 
-    m = parse_mission(mission_dict(3, rounds=8, signing_key=KEY_HEX))
+    monkeypatch.setenv("MAVSWARM_TEST_SIGNING_KEY", KEY_HEX)
+    m = parse_mission(mission_dict(3, rounds=8, signing_key_env="MAVSWARM_TEST_SIGNING_KEY"))
     try:
         code = run_mission(m, tmp_path, progress=False,
                            options=TwinOptions(land_wait_s=60.0, on_round=spoof))

@@ -20,14 +20,17 @@ from typing import Any
 
 import numpy as np
 
+from mavswarm.plots.style import plain_log
 from mavswarm.report import pyplot
 
 COLUMN_IN = 3.5
+# legends right of the axes, off the data (tight_layout makes room for them)
+OUTSIDE = {"loc": "center left", "bbox_to_anchor": (1.01, 0.5), "borderaxespad": 0.0}
 MAX_LINES = 10
-STYLE = {"font.size": 7, "axes.titlesize": 7, "axes.labelsize": 7, "legend.fontsize": 5.5,
+STYLE = {"font.size": 7, "axes.titlesize": 7, "axes.labelsize": 7, "legend.fontsize": 6,
          "xtick.labelsize": 6, "ytick.labelsize": 6, "lines.linewidth": 1.0,
          "lines.markersize": 3, "axes.grid": True, "grid.alpha": 0.3, "legend.frameon": False,
-         "savefig.bbox": "tight", "savefig.pad_inches": 0.02}
+         "pdf.fonttype": 42, "ps.fonttype": 42}  # TrueType in the PDF, as mavswarm.plots
 
 
 @dataclass(frozen=True)
@@ -85,12 +88,10 @@ def style() -> Iterator[Any]:
 
 
 def save(fig: Any, out: Path, stem: str) -> list[Path]:
-    """Write `stem`.png (300 dpi) and `stem`.pdf; close the figure."""
-    paths = [out / f"{stem}.png", out / f"{stem}.pdf"]
-    fig.savefig(paths[0], dpi=300)
-    fig.savefig(paths[1])
-    pyplot().close(fig)
-    return paths
+    """Write `stem`.png and `stem`.pdf at the figure's exact size (one IEEE column); close it."""
+    from mavswarm.plots.style import save as save_figure
+
+    return save_figure(fig, out, stem)
 
 
 def plot_sweep(out: Path) -> list[Path]:
@@ -165,11 +166,12 @@ def plot_by_key(data: SweepData, key: str) -> list[Path]:
         axes[0].set_ylabel(f"median rounds to {frac}")
         axes[1].set_ylabel("mean final distance (m)")
         axes[1].set_yscale("log")
+        plain_log(axes[1], "y")
         axes[1].set_xlabel(key)
         axes[0].set_title(f"{data.meta.get('name')}: bands = 95% CI; missing = never",
                           loc="left")
         if len(groups) > 1:
-            axes[0].legend(ncol=2 if len(groups) > 5 else 1)
+            axes[0].legend(**OUTSIDE)
         fig.tight_layout()
         return save(fig, data.out, f"by_{key.replace('.', '_')}")
 
@@ -199,10 +201,11 @@ def plot_curves(data: SweepData) -> list[Path]:
                                 cur["mean_distance_m_p95"], color=line.get_color(),
                                 alpha=0.12, lw=0)
             ax.set_yscale("log")
+            plain_log(ax, "y")
             ax.set_title(title, loc="left")
             ax.set_ylabel("mean distance (m)")
             if len(cells) > 1:
-                ax.legend(ncol=2 if len(cells) > 5 else 1)
+                ax.legend(**OUTSIDE)
         axes[-1, 0].set_xlabel("round (bands: 5-95% of runs)")
         fig.tight_layout()
         return save(fig, data.out, "curves")

@@ -387,6 +387,7 @@ class _Context:
             for t in (waiter, hard):
                 t.cancel()
             twins.send_due()  # flush the last commands
+            self._phases("landing")(final=True)
 
     def _judge_landing(self, code: int) -> int:
         """Record end states; a vehicle not confirmed down makes a clean exit non-zero."""
