@@ -19,7 +19,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim_backend import px4, streams
-from sim_backend.geo import latlon_to_ne
+from mavswarm.geodesy import latlon_to_ne
 
 if TYPE_CHECKING:
     from sim_backend.vehicle import Vehicle

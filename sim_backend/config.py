@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mavswarm.core.plume import Plume
-from sim_backend.geo import Origin
+from mavswarm.geodesy import Origin
 from sim_backend.streams import DEFAULT_RATES_HZ, STREAMS
 
 STREAM_NAMES = {cls.msgname: mid for mid, (cls, _) in STREAMS.items()}

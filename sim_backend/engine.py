@@ -16,7 +16,7 @@ import numpy as np
 
 from sim_backend import streams
 from sim_backend.config import FleetConfig
-from sim_backend.geo import Origin
+from mavswarm.geodesy import Origin
 from sim_backend.kinematics import Bodies, step
 from sim_backend.state import FleetArrays
 from sim_backend.vehicle import Vehicle

@@ -42,7 +42,7 @@ import numpy as np
 from sim_backend import px4
 from sim_backend.config import FleetConfig
 from sim_backend.engine import Engine
-from sim_backend.geo import neu_to_geodetic
+from mavswarm.geodesy import neu_to_geodetic
 
 __all__ = ["Fleet", "FleetConfig"]
 _RX_BURST = 256

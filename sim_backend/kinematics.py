@@ -1,6 +1,6 @@
 """Vectorised kinematic point mass for every vehicle of a fleet: one numpy step per tick.
 
-Frame: north, east, up metres from the fleet's mission origin (see `sim_backend.geo`), with
+Frame: north, east, up metres from the fleet's mission origin (see `mavswarm.geodesy`), with
 flat ground at up = `ground_m`. Each vehicle either tracks a position target (moving straight
 toward it at most `h_speed_m_s` horizontally and `up_speed_m_s` / `down_speed_m_s`
 vertically, stopping exactly on it) or follows a velocity command (clipped to the same limits).

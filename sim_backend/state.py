@@ -16,7 +16,7 @@ import numpy as np
 
 from mavswarm.core.plume import Plume
 from sim_backend import px4
-from sim_backend.geo import Origin
+from mavswarm.geodesy import Origin
 from sim_backend.kinematics import Bodies
 
 

@@ -19,7 +19,7 @@ from pymavlink.dialects.v20.common import x25crc
 
 from sim_backend.client import MavClient
 from sim_backend.fleet import Fleet, FleetConfig
-from sim_backend.geo import ne_to_latlon
+from mavswarm.geodesy import ne_to_latlon
 
 pytestmark = pytest.mark.timeout(240)
 TOTAL = 100_000

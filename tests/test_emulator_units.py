@@ -9,7 +9,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavswarm.core.plume import Plume, concentration
-from sim_backend import geo, px4, sensor
+from mavswarm import geodesy as geo
+from sim_backend import px4, sensor
 from sim_backend.config import FleetConfig
 from sim_backend.kinematics import Bodies, step
 from sim_backend.wire import BatchEncoder, Link, crc16_rows

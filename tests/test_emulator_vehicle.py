@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from sim_backend import px4
 from sim_backend.config import FleetConfig
 from sim_backend.engine import Engine
-from sim_backend.geo import ne_to_latlon
+from mavswarm.geodesy import ne_to_latlon
 from sim_backend.sensor import distance_estimate
 
 NAN = math.nan

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavswarm.twin.frames import geodetic_to_xy, mission_origin, xy_to_geodetic
+from mavswarm.geodesy import geodetic_to_xy, mission_origin, xy_to_geodetic
 from mavswarm.twin.link import Link
 from mavswarm.twin.vehicle_session import Phase, SessionConfig, VehicleSession
 from sim_backend.config import FleetConfig

@@ -35,7 +35,7 @@ from mavswarm.core.world import sense
 from mavswarm.mission import Mission
 from mavswarm.progress import Progress
 from mavswarm.twin.emulated import start_positions_xy
-from mavswarm.twin.frames import geodetic_to_xy, xy_to_geodetic
+from mavswarm.geodesy import geodetic_to_xy, xy_to_geodetic
 from mavswarm.twin.link import RX, TX, Traffic
 from mavswarm.twin.results import RunFolder
 from mavswarm.twin.twins import Twins

@@ -28,7 +28,7 @@ from mavswarm.mission import Mission
 from mavswarm.progress import Progress
 from mavswarm.signing import unsigned_warning
 from mavswarm.twin.fleet_io import FleetIO, LinkOpenError
-from mavswarm.twin.frames import mission_origin
+from mavswarm.geodesy import mission_origin
 from mavswarm.twin.link import Traffic
 from mavswarm.twin.results import RunFolder
 from mavswarm.twin.rounds import NoVehiclesError, RoundLoop, RoundsResult, live_progress_every

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavswarm.twin.commands import CommandQueue
-from mavswarm.twin.frames import horizontal_distance_m
+from mavswarm.geodesy import horizontal_distance_m
 from mavswarm.twin.session_safety import SafetyMixin
 from mavswarm.twin.vehicle_state import (
     ARMED_FLAG,

@@ -1,7 +1,9 @@
-"""Local tangent plane around a geodetic origin: lat/lon/alt <-> north/east/up metres.
+"""Geodesy, in one place: PX4's MapProjection (local tangent plane) and the mission frame.
 
-Frame used throughout `sim_backend` (and offered to the twin server): **north, east, up**
-metres from an origin `(lat_deg, lon_deg, alt_m)`. Horizontal coordinates use the azimuthal
+Used by both sides: the twin server (`mavswarm.twin`, against real autopilots with no emulator
+present) and the emulator (`sim_backend`, which depends on `mavswarm`, never the reverse).
+
+Local frame: **north, east, up** metres from an origin `(lat_deg, lon_deg, alt_m)`. Horizontal coordinates use the azimuthal
 equidistant projection on a sphere of radius 6 371 000 m, the projection PX4's
 `MapProjection` uses for its local frames; `up_m = alt_m - origin alt` (no curvature drop,
 fine for the few-kilometre maps of a swarm mission). The great-circle angle is computed with
@@ -10,6 +12,10 @@ the haversine form, so positions round-trip to well under a millimetre at any ra
 All functions are pure numpy and vectorised: inputs broadcast against each other and outputs
 have the broadcast shape (`latlon_to_ne_scalar` is the plain-float form for one point, for hot
 per-message paths). Altitudes are AMSL metres; angles in degrees.
+
+Mission frame: x east, y north, metres from the mission origin (the map corner); every
+vehicle's position comes from GLOBAL_POSITION_INT (lat/lon), never from its own
+LOCAL_POSITION_NED, whose origin differs per PX4 instance.
 """
 
 from __future__ import annotations
@@ -122,3 +128,34 @@ def neu_to_geodetic(
     o = as_origin(origin)
     lat, lon = ne_to_latlon(north_m, east_m, o)
     return lat, lon, np.asarray(up_m, dtype=float) + o.alt_m
+
+
+def mission_origin(lat_deg: float, lon_deg: float, alt_m: float) -> Origin:
+    """The geodetic origin of the mission frame."""
+    return Origin(float(lat_deg), float(lon_deg), float(alt_m))
+
+
+def geodetic_to_xy(lat_deg: np.ndarray | float, lon_deg: np.ndarray | float,
+                   origin: Origin) -> np.ndarray:
+    """Mission-frame positions (..., 2) [x east, y north] of lat/lon arrays (deg)."""
+    north, east = latlon_to_ne(lat_deg, lon_deg, origin)
+    return np.stack([east, north], axis=-1)
+
+
+def xy_to_geodetic(xy_m: np.ndarray, origin: Origin) -> tuple[np.ndarray, np.ndarray]:
+    """(lat_deg, lon_deg) of mission-frame positions (..., 2) [x east, y north]."""
+    xy = np.asarray(xy_m, dtype=float)
+    return ne_to_latlon(xy[..., 1], xy[..., 0], origin)
+
+
+def horizontal_distance_m(lat_a: float, lon_a: float, lat_b: float, lon_b: float) -> float:
+    """Short horizontal distance (m) between two geodetic points, for arrival tests.
+
+    Plain-float local flat-earth form on the same sphere (it runs on every position message,
+    where numpy's per-call overhead would dominate); for the few metres of an arrival test it
+    agrees with the azimuthal equidistant projection to well under 1 mm.
+    """
+    k = math.pi / 180.0 * EARTH_RADIUS_M
+    dn = (lat_a - lat_b) * k
+    de = (lon_a - lon_b) * k * math.cos(math.radians(0.5 * (lat_a + lat_b)))
+    return math.hypot(dn, de)
