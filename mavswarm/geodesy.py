@@ -3,10 +3,11 @@
 Used by both sides: the twin server (`mavswarm.twin`, against real autopilots with no emulator
 present) and the emulator (`sim_backend`, which depends on `mavswarm`, never the reverse).
 
-Local frame: **north, east, up** metres from an origin `(lat_deg, lon_deg, alt_m)`. Horizontal coordinates use the azimuthal
-equidistant projection on a sphere of radius 6 371 000 m, the projection PX4's
-`MapProjection` uses for its local frames; `up_m = alt_m - origin alt` (no curvature drop,
-fine for the few-kilometre maps of a swarm mission). The great-circle angle is computed with
+Local frame: **north, east, up** metres from an origin `(lat_deg, lon_deg, alt_m)`.
+Horizontal coordinates use the azimuthal equidistant projection on a sphere of radius
+6 371 000 m, the projection PX4's `MapProjection` uses for its local frames;
+`up_m = alt_m - origin alt` (no curvature drop, fine for the few-kilometre maps of a swarm
+mission). The great-circle angle is computed with
 the haversine form, so positions round-trip to well under a millimetre at any range used here.
 
 All functions are pure numpy and vectorised: inputs broadcast against each other and outputs

@@ -18,8 +18,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim_backend import px4, streams
 from mavswarm.geodesy import latlon_to_ne
+from sim_backend import px4, streams
 
 if TYPE_CHECKING:
     from sim_backend.vehicle import Vehicle

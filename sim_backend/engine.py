@@ -14,9 +14,9 @@ from collections import Counter
 
 import numpy as np
 
+from mavswarm.geodesy import Origin
 from sim_backend import streams
 from sim_backend.config import FleetConfig
-from mavswarm.geodesy import Origin
 from sim_backend.kinematics import Bodies, step
 from sim_backend.state import FleetArrays
 from sim_backend.vehicle import Vehicle

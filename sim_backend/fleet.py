@@ -39,10 +39,10 @@ from collections.abc import Callable
 
 import numpy as np
 
+from mavswarm.geodesy import neu_to_geodetic
 from sim_backend import px4
 from sim_backend.config import FleetConfig
 from sim_backend.engine import Engine
-from mavswarm.geodesy import neu_to_geodetic
 
 __all__ = ["Fleet", "FleetConfig"]
 _RX_BURST = 256

@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mavswarm.core.plume import Plume
-from sim_backend import px4
 from mavswarm.geodesy import Origin
+from sim_backend import px4
 from sim_backend.kinematics import Bodies
 
 

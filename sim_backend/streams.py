@@ -13,8 +13,8 @@ from collections.abc import Callable
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim_backend import px4
 from mavswarm.geodesy import neu_to_geodetic
+from sim_backend import px4
 from sim_backend.sensor import CHEM_NAME, horizontal_distance_m, read_many
 from sim_backend.state import FleetArrays
 

@@ -21,8 +21,8 @@ from collections import Counter
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim_backend import commands, px4, services
 from mavswarm.geodesy import latlon_to_ne_scalar
+from sim_backend import commands, px4, services
 from sim_backend.state import FleetArrays
 
 INF = math.inf

@@ -17,9 +17,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 from pymavlink.dialects.v20.common import x25crc
 
+from mavswarm.geodesy import ne_to_latlon
 from sim_backend.client import MavClient
 from sim_backend.fleet import Fleet, FleetConfig
-from mavswarm.geodesy import ne_to_latlon
 
 pytestmark = pytest.mark.timeout(240)
 TOTAL = 100_000

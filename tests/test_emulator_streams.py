@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim_backend import px4, streams
 from mavswarm.geodesy import Origin, latlon_to_ne
+from sim_backend import px4, streams
 from tests.test_emulator_vehicle import ACCEPTED, Pipe, airborne
 
 NAMES = {mid: cls.msgname for mid, (cls, _) in streams.STREAMS.items()}

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavswarm.core.plume import Plume, concentration
 from mavswarm import geodesy as geo
+from mavswarm.core.plume import Plume, concentration
 from sim_backend import px4, sensor
 from sim_backend.config import FleetConfig
 from sim_backend.kinematics import Bodies, step

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavswarm.geodesy import ne_to_latlon
 from sim_backend import px4
 from sim_backend.config import FleetConfig
 from sim_backend.engine import Engine
-from mavswarm.geodesy import ne_to_latlon
 from sim_backend.sensor import distance_estimate
 
 NAN = math.nan

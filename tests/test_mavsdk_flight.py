@@ -25,9 +25,9 @@ from mavsdk.asyncio.plugins.offboard import (  # noqa: E402
 )
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 
+from mavswarm.geodesy import latlon_to_ne, ne_to_latlon  # noqa: E402
 from sim_backend.client import free_udp_port  # noqa: E402
 from sim_backend.fleet import Fleet, FleetConfig  # noqa: E402
-from mavswarm.geodesy import latlon_to_ne, ne_to_latlon  # noqa: E402
 
 pytestmark = pytest.mark.timeout(240)
 SPEED = 4.0

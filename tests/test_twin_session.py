@@ -169,15 +169,17 @@ def test_stream_plan_is_confirmed_and_resent_until_the_rates_drop_before_arming(
 
 
 def test_start_up_is_paced_in_waves():
-    from mavswarm.twin.twins import Clock, Twins
+    from mavswarm.twin.fleet_round import FleetRound, RoundSpec
 
     sessions = [VehicleSession(i, i + 1, SessionConfig()) for i in range(7)]
-    twins = Twins(sessions, Clock(), 0.02, startup_wave=3)
+    spec = RoundSpec(mission_origin(*ORIGIN), (0.0, 0.0), True, 1.0, None, 10.0, 0,
+                     startup_wave=3)
+    fr = FleetRound(sessions, spec)
     for s in sessions:
         s.phase = Phase.PREFLIGHT
-    twins.pace_startup()
+    fr.poll(0.0)
     assert [s.may_arm for s in sessions] == [True] * 3 + [False] * 4
     sessions[0].phase = Phase.READY  # one is through: the next may arm
     sessions[1].phase = Phase.CLIMBING
-    twins.pace_startup()
+    fr.poll(0.1)
     assert [s.may_arm for s in sessions] == [True] * 4 + [False] * 3

@@ -34,6 +34,7 @@ from mavswarm.twin.transport import (
     open_error,
     parse_url,
 )
+from mavswarm.twin.vehicle_session import is_autopilot_heartbeat
 
 __all__ = ["FleetIO", "LinkOpenError", "VehicleChannel"]
 OnMessage = Callable[[int, mavlink2.MAVLink_message], None]
@@ -189,7 +190,7 @@ class FleetIO:
         def on_data(data: bytes, _addr: Address | None) -> int:
             msgs = link.receive(data)
             for m in msgs:
-                if link.expected_sysid is None and _is_autopilot_heartbeat(m, ch.compid):
+                if link.expected_sysid is None and is_autopilot_heartbeat(m, ch.compid):
                     link.expected_sysid = ch.sysid = m.get_srcSystem()
                 self._deliver(ch, m)
             return link.last_accepted
@@ -275,11 +276,6 @@ class FleetIO:
         if self._sockets is not None:
             for s in self._sockets:
                 s.close()
-
-
-def _is_autopilot_heartbeat(m: mavlink2.MAVLink_message, compid: int = 1) -> bool:
-    return (m.get_type() == "HEARTBEAT" and m.get_srcComponent() == compid
-            and m.autopilot != mavlink2.MAV_AUTOPILOT_INVALID)
 
 
 def tx_rx_totals(traffic: Traffic) -> dict[str, tuple[int, int]]:

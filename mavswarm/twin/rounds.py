@@ -1,13 +1,13 @@
 """The live round loop: fresh reports in, the core's `swarm_round`, setpoints out, records.
 
-Round t: the scheme and PSO step run on the reports the round before collected (the core's
-functions, runs = 1, targets clamped to the map); each vehicle the core moves gets one new
-setpoint (SET_POSITION_TARGET_GLOBAL_INT), the others hold theirs; then the loop waits until
-every live vehicle has a fresh report (a reading taken after it reached its setpoint), or the
-round timeout (wall clock) marks it stale for the next round. A vehicle stale for
-`STALE_SKIP_ROUNDS` rounds in a row (it heartbeats but its sensor or position stream failed)
-is no longer waited for: it holds, is counted in `skipped`, and is waited for again as soon
-as it reports; one bad sensor cannot slow the swarm down to `round_timeout_s` per round.
+Round t: the scheme and PSO step run on the snapshot the round before closed (the core's
+functions, runs = 1, targets clamped to the map); the fleet round (`fleet_round.FleetRound`,
+sans-I/O) turns the moves into setpoints (SET_POSITION_TARGET_GLOBAL_INT), the others hold
+theirs; then the loop waits until the fleet round says the round is done (every awaited
+vehicle has a fresh report, a reading taken after it reached its setpoint, or the round's
+deadline passed) and closes it into the next snapshot. The barrier, the timeouts and the
+stale-vehicle rule live in the fleet round; this loop only drives it, calls the core and
+records each round (the place where per-round counters are written).
 
 The stop criterion and `within` count the mission's whole swarm: a lost or failed vehicle is
 not within the radius (`live` is reported beside it); distances average the live vehicles.
@@ -22,34 +22,24 @@ rules; the server-to-vehicle MAVLink link then stands for the vehicle's companio
 from __future__ import annotations
 
 import time
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from mavswarm.core.metrics import round_metrics
-from mavswarm.core.plume import distance_from_concentration
 from mavswarm.core.pso import init_swarm
 from mavswarm.core.rng import BatchRng
 from mavswarm.core.step import swarm_round
-from mavswarm.core.world import sense
 from mavswarm.mission import Mission
 from mavswarm.progress import Progress
 from mavswarm.twin.emulated import start_positions_xy
-from mavswarm.geodesy import geodetic_to_xy, xy_to_geodetic
+from mavswarm.twin.fleet_round import FleetRound, FleetSnapshot, Outgoing
 from mavswarm.twin.link import RX, TX, Traffic
 from mavswarm.twin.results import RunFolder
-from mavswarm.twin.twins import Twins
 
-
-@dataclass
-class Snapshot:
-    """One round's view: pos (1,N,2) mission frame, d_hat (1,N), present (1,N), live (1,N)."""
-
-    pos_m: np.ndarray
-    d_hat_m: np.ndarray
-    present: np.ndarray
-    live: np.ndarray
-    report_bytes: int
+Send = Callable[[Outgoing], int]  # sends (vehicle, message) pairs; returns the bytes sent
+Wait = Callable[[Callable[[float], bool], float], Awaitable[bool]]  # until done(now) or timeout
 
 
 @dataclass
@@ -64,77 +54,45 @@ class RoundsResult:
     reached_round: int | None = None
 
 
-STALE_SKIP_ROUNDS = 3
-
-
 class RoundLoop:
-    """Runs the mission's rounds over the twins; records each round in the run folder."""
+    """Runs the mission's rounds over the fleet round; records each round in the run folder.
 
-    def __init__(self, mission: Mission, twins: Twins, folder: RunFolder, origin,
-                 traffic: Traffic, progress: bool | Progress = True, tlog=None) -> None:
+    `send` moves messages to the vehicles, `wait(done, timeout_s)` waits until `done(now)`,
+    `clock` is the server clock the fleet round runs on, `vehicle_clock` the vehicles' (sim)
+    time for the records, `on_begin` is awaited after each round's setpoints went out (the
+    embedded emulator's lockstep advances its simulated time there).
+    """
+
+    def __init__(self, mission: Mission, fleet: FleetRound, folder: RunFolder,
+                 traffic: Traffic, progress: bool | Progress = True, *, send: Send, wait: Wait,
+                 clock: Callable[[], float] = time.monotonic, tlog=None,
+                 vehicle_clock: Callable[[], float] | None = None,
+                 on_begin: Callable[[], Awaitable[None]] | None = None,
+                 on_round: Callable[[int], None] | None = None) -> None:
         self.m = mission
-        self.tlog = tlog
-        self.timed_out = False
-        self.twins = twins
+        self.fleet = fleet
         self.folder = folder
-        self.origin = origin
         self.traffic = traffic
+        self.tlog = tlog
+        self.send, self.wait, self.clock = send, wait, clock
         self.progress = progress if isinstance(progress, Progress) else Progress(
             mission.rounds, "run", enabled=bool(progress), every=live_progress_every(mission))
         self.rng = BatchRng(mission.seed, 1)
-        self.virtual = mission.sensor.source == "virtual"
-        # the virtual sensor is the world model, seeded apart from the decision streams
-        self.sensor_rng = BatchRng(mission.seed + 7919, 1)
         n = mission.agents.count
-        self.last_pos = np.zeros((1, n, 2))
-        self.last_d = np.full((1, n), np.inf)
         self.targets = np.full((1, n, 2), np.nan)
         self.start_xy = start_positions_xy(mission)  # run 0's initial positions (N, 2)
         self.result = RoundsResult()
         self.t0 = time.monotonic()
         self.round_starts: list[float] = []  # clock time at which round t began (0: start-up)
-        self.vehicle_clock = lambda: time.monotonic() - self.t0  # sim time when emulated
-        self.on_round = None  # optional hook called with t after each recorded round
-
-    # ---- snapshot -----------------------------------------------------------------------
-    def snapshot(self) -> Snapshot:
-        """Positions and readings of every vehicle now (fresh reports where there are any)."""
-        ss = self.twins.sessions
-        n = len(ss)
-        present = np.zeros((1, n), dtype=bool)
-        live = np.zeros((1, n), dtype=bool)
-        lat = np.full(n, np.nan)
-        lon = np.full(n, np.nan)
-        reading = np.full(n, np.nan)
-        nbytes = 0
-        for s in ss:
-            live[0, s.index] = s.ready
-            r = s.report
-            if r is not None and s.ready:
-                present[0, s.index] = True
-                lat[s.index], lon[s.index] = r.lat_deg, r.lon_deg
-                reading[s.index] = np.nan if r.reading is None else r.reading
-                nbytes += r.nbytes
-            elif s.tel.pos_boot_ms >= 0:
-                lat[s.index], lon[s.index] = s.tel.lat_deg, s.tel.lon_deg
-        known = np.isfinite(lat)
-        pos = self.last_pos.copy()
-        pos[0, known] = geodetic_to_xy(lat[known], lon[known], self.origin)
-        d = self.last_d.copy()
-        if self.virtual:
-            d_all = sense(pos, np.asarray(self.m.spill_m), self.m.sensor.sigma_m, self.sensor_rng)
-            d = np.where(present, d_all, d)
-        else:
-            d_new = distance_from_concentration(reading, self.m.sensor.plume)[None, :]
-            d = np.where(present, d_new, d)
-        self.last_pos, self.last_d = pos, d
-        return Snapshot(pos, d, present, live, nbytes)
+        self.vehicle_clock = vehicle_clock or (lambda: time.monotonic() - self.t0)
+        self.on_begin = on_begin
+        self.on_round = on_round  # optional hook called with t after each recorded round
 
     # ---- loop ---------------------------------------------------------------------------
     async def run(self) -> RoundsResult:
         """Initial reports, then rounds until the limit, the stop criterion or the budget."""
         m = self.m
-        self.round_starts.append(self.twins.clock.now())
+        self.round_starts.append(self.clock())
         snap = await self._start_positions()
         state = init_swarm(snap.pos_m, snap.d_hat_m)
         spent = np.zeros(1, dtype=np.int64)
@@ -150,78 +108,54 @@ class RoundLoop:
                 break
             state = out.state
             spent += out.tx
-            self.round_starts.append(self.twins.clock.now())
+            self.round_starts.append(self.clock())
             self.traffic.msgs.clear()
             self.traffic.drops.clear()
-            sent = self._send_targets(out.target_m, out.move & snap.live)
-            snap = await self._collect(self.twins.live())
+            sent = await self._begin(out.target_m, out.move & snap.live)
+            snap = await self._collect(self.m.flight.round_timeout_s)
             self._record(t, snap, model_tx=int(out.tx[0]), setpoints=sent)
         else:
             self.result.stop_reason = "round limit"
         return self.result
 
-    async def _start_positions(self) -> Snapshot:
+    async def _begin(self, target_m: np.ndarray | None, move: np.ndarray | None,
+                     timeout_s: float | None = None) -> tuple[int, int]:
+        """Open a round on the fleet and send its setpoints; (setpoints sent, their bytes)."""
+        msgs = self.fleet.begin_round(target_m, move, self.clock(), timeout_s)
+        if not self.fleet.live():
+            raise NoVehiclesError("no vehicle is live")
+        for i, _ in msgs:
+            self.targets[0, i] = target_m[0, i]
+        nbytes = self.send(msgs)
+        if self.on_begin is not None:
+            await self.on_begin()
+        return len(msgs), nbytes
+
+    async def _start_positions(self) -> FleetSnapshot:
         """The round-0 reports, taken where `mavswarm simulate` starts run 0.
 
         Emulated vehicles take off there. Real vehicles (`vehicles.connect`) first fly there
         (background traffic of round 0): a row of SITL instances booted side by side would
         otherwise start collinear, and a collinear PSO swarm never leaves its line.
         """
-        live = self.twins.live()
         if self.m.vehicles.emulate is None:
-            start = self.start_xy[None, :, :]
-            move = np.zeros((1, len(self.twins.sessions)), dtype=bool)
-            move[0, live] = True
-            self._send_targets(start, move)
+            n = len(self.fleet.sessions)
             w, h = self.m.size_m
             timeout = max(self.m.flight.round_timeout_s, float(np.hypot(w, h)) / 2.0)
-            await self.twins.wait_reports(live, timeout)
+            await self._begin(self.start_xy[None, :, :], np.ones((1, n), dtype=bool), timeout)
+            await self.wait(self.fleet.round_done, timeout + 1.0)
+            self.fleet.end_round(self.clock())
             self.targets[:] = np.nan
-        now = self.twins.clock.now()
-        for i in self.twins.live():
-            self.twins.sessions[i].begin_round(None, now)
-        return await self._collect(self.twins.live())
+        await self._begin(None, None)
+        return await self._collect(self.m.flight.round_timeout_s)
 
-    def _send_targets(self, target_m: np.ndarray, move: np.ndarray) -> tuple[int, int]:
-        """begin_round on every live vehicle; returns (setpoints sent, their bytes)."""
-        lat, lon = xy_to_geodetic(target_m[0], self.origin)
-        now = self.twins.clock.now()
-        channels = self.twins.io.channels
-        count = nbytes = 0
-        for s in self.twins.sessions:
-            if not s.ready:
-                continue
-            i = s.index
-            if move[0, i]:
-                self.targets[0, i] = target_m[0, i]
-                msg = s.begin_round((float(lat[i]), float(lon[i])), now)
-                nbytes += channels[i].send(msg)
-                count += 1
-            else:
-                s.begin_round(None, now)
-        return count, nbytes
-
-    async def _collect(self, members: list[int]) -> Snapshot:
-        if not members:
-            raise NoVehiclesError("no vehicle is live")
-        ss = self.twins.sessions
-        wait = [i for i in members if ss[i].stale_rounds < STALE_SKIP_ROUNDS]
-        self.timed_out = not await self.twins.wait_reports(wait, self.m.flight.round_timeout_s)
-        now = self.twins.clock.now()
-        for i in members:
-            s = ss[i]
-            if s.report is not None:
-                if s.stale_rounds >= STALE_SKIP_ROUNDS:
-                    s.events.append((now, "reporting again"))
-                s.stale_rounds = 0
-            elif s.ready:
-                s.stale_rounds += 1
-                if s.stale_rounds == STALE_SKIP_ROUNDS:
-                    s.events.append((now, "stale: no longer waited for"))
-        return self.snapshot()
+    async def _collect(self, timeout_s: float) -> FleetSnapshot:
+        await self.wait(self.fleet.round_done, timeout_s + 1.0)
+        return self.fleet.end_round(self.clock())
 
     # ---- records ------------------------------------------------------------------------
-    def _record(self, t: int, snap: Snapshot, model_tx: int, setpoints: tuple[int, int]) -> None:
+    def _record(self, t: int, snap: FleetSnapshot, model_tx: int,
+                setpoints: tuple[int, int]) -> None:
         met = round_metrics(snap.pos_m, np.asarray(self.m.spill_m), self.m.metrics.arrival_radius_m,
                             present=snap.live)
         final = {k: float(v[0]) for k, v in met.items()}
@@ -249,15 +183,14 @@ class RoundLoop:
             "tx_bytes": tx[1], "background_msgs": rx[0] + tx[0] - dec_msgs,
             "background_bytes": rx[1] + tx[1] - dec_bytes,
             "dropped": sum(self.traffic.drops.values()),
-            "skipped": sum(1 for s in self.twins.sessions
-                           if s.ready and s.stale_rounds >= STALE_SKIP_ROUNDS),
-            "timed_out": int(self.timed_out) if t > 0 else 0,
+            "skipped": int(snap.skipped.sum()),
+            "timed_out": int(snap.timed_out) if t > 0 else 0,
         }
         self.folder.add_round(row, self._traj_rows(t, snap))
         if self.tlog is not None:
             self.tlog.flush()  # at least once per round; raises a failed write (full disk)
         status = (f"mean {final['mean_m']:.2f} m, within {final['within']:.1%}, "
-                  f"tx {self.result.model_tx}, live {row['live']}/{len(self.twins.sessions)}")
+                  f"tx {self.result.model_tx}, live {row['live']}/{len(self.fleet.sessions)}")
         if t == 0:
             self.progress.write(f"round 0 (start): {status}")
         else:
@@ -265,11 +198,11 @@ class RoundLoop:
         if self.on_round is not None:
             self.on_round(t)
 
-    def _traj_rows(self, t: int, snap: Snapshot) -> list[tuple]:
+    def _traj_rows(self, t: int, snap: FleetSnapshot) -> list[tuple]:
         rows = []
-        for s in self.twins.sessions:
+        for s in self.fleet.sessions:
             i = s.index
-            rows.append((t, i, s.sysid, snap.pos_m[0, i, 0], snap.pos_m[0, i, 1], s.tel.alt_m,
+            rows.append((t, i, s.sysid, snap.pos_m[0, i, 0], snap.pos_m[0, i, 1], snap.alt_m[i],
                          snap.d_hat_m[0, i], bool(snap.present[0, i]), self.targets[0, i, 0],
                          self.targets[0, i, 1]))
         return rows

@@ -13,7 +13,6 @@ closing line, and a vehicle not confirmed down makes the exit code non-zero.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 import signal
 import sys
@@ -21,6 +20,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -28,14 +28,20 @@ from mavswarm.mission import Mission
 from mavswarm.progress import Progress
 from mavswarm.signing import unsigned_warning
 from mavswarm.twin.fleet_io import FleetIO, LinkOpenError
-from mavswarm.geodesy import mission_origin
+from mavswarm.twin.fleet_round import FleetRound, RoundSpec, down, heard, settled
 from mavswarm.twin.link import Traffic
 from mavswarm.twin.results import RunFolder
 from mavswarm.twin.rounds import NoVehiclesError, RoundLoop, RoundsResult, live_progress_every
 from mavswarm.twin.startup import startup_failures
-from mavswarm.twin.summary import build_summary, closing_line
+from mavswarm.twin.summary import (
+    RunReport,
+    build_summary,
+    closing_line,
+    freeze_result,
+    traffic_totals,
+    vehicle_story,
+)
 from mavswarm.twin.tlog import TlogWriter
-from mavswarm.twin.twins import Clock, Twins, down, settled
 from mavswarm.twin.vehicle_session import TWIN_DECODES, SessionConfig, VehicleSession
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_NOT_DOWN = 0, 1, 2, 3
@@ -90,13 +96,16 @@ class Stopper:
         self.hard = asyncio.Event()
         self.code: int | None = None
         self.signal_name = ""
+        self.on_trigger: Callable[[], None] | None = None  # wakes the waits
 
     def trigger(self, code: int, name: str) -> None:
         if self.event.is_set():
             self.hard.set()
-            return
-        self.code, self.signal_name = code, name
-        self.event.set()
+        else:
+            self.code, self.signal_name = code, name
+            self.event.set()
+        if self.on_trigger is not None:
+            self.on_trigger()
 
 
 def run_mission(mission: Mission, out_dir: Path, progress: bool = True,
@@ -165,7 +174,7 @@ def _install_signals(stop: Stopper) -> list[int]:
         try:
             loop.add_signal_handler(sig, stop.trigger, code, sig.name)
             installed.append(sig)
-        except (RuntimeError, ValueError):  # not the main thread
+        except (RuntimeError, ValueError):  # not the main thread: no signal handling
             pass
     return installed
 
@@ -173,20 +182,30 @@ def _install_signals(stop: Stopper) -> list[int]:
 async def _run(mission: Mission, out_dir: Path, progress: bool, opts: TwinOptions) -> int:
     stop = Stopper()
     installed = _install_signals(stop)
-    ctx = _Context(mission, out_dir, opts, progress, stop)
+    run = LiveRun(mission, out_dir, opts, progress, stop)
     try:
-        return await ctx.main()
+        return await run.main()
     finally:
         loop = asyncio.get_running_loop()
         for sig in installed:
             loop.remove_signal_handler(sig)
-        ctx.progress.close()
-        if ctx.folder is not None:  # the closing line prints even with --quiet
-            print(closing_line(ctx, out_dir))
+        run.progress.close()
+        if run.folder is not None:  # the closing line prints even with --quiet
+            print(closing_line(run.report(), out_dir))
 
 
-class _Context:
-    """Everything one live run owns: links, fleet, run folder; closes it all in `close()`."""
+class SignalStopError(Exception):
+    """A signal asked the waiting to stop (the first one: land; a second: stop landing)."""
+
+
+class LiveRun:
+    """One live run's wiring: links, the fleet round, the run folder, the emulator.
+
+    `main()` opens the links, then the run folder, then flies under one TaskGroup (the
+    poll loop beside the mission) and lands in its `finally`; messages arrive through the
+    transports' datagram callbacks into `FleetRound.handle`. Every wait polls the fleet round
+    with the server's clock (`time.monotonic`) and gives up on a signal (`SignalStopError`).
+    """
 
     def __init__(self, mission: Mission, out_dir: Path, opts: TwinOptions, progress: bool,
                  stop: Stopper) -> None:
@@ -194,28 +213,48 @@ class _Context:
         self.progress = Progress(mission.rounds, "run", enabled=progress,
                                  every=live_progress_every(mission))
         self.mode = "emulate" if mission.vehicles.emulate is not None else "connect"
-        self.origin = mission_origin(mission.origin.lat_deg, mission.origin.lon_deg,
-                                     mission.origin.alt_m)
         self.traffic = Traffic()
         self.folder: RunFolder | None = None
         self.tlog: TlogWriter | None = None
-        self.fleet = None
-        self.twins: Twins | None = None
+        self.fleet = None  # the embedded emulator (emulate mode)
+        self.io: FleetIO | None = None
+        self.fr: FleetRound | None = None
         self.loop: RoundLoop | None = None
         self.urls: list[str] = []
         self._sockets = None
-        self.result = RoundsResult()
         self.exit_code: int | None = None
         self.message = ""
         self.stop_reason = ""
         self.stage = "opening the links"
         self.end_states: dict[int, str] = {}
         self.t0 = time.monotonic()
+        self.wake = asyncio.Event()  # set when a round completes or a signal arrives
+        stop.on_trigger = self.wake.set
 
     def _error(self, code: int, message: str) -> int:
         self.exit_code, self.message = code, message
         print(f"error: {message}", file=sys.stderr)
         return code
+
+    def report(self) -> RunReport:
+        """The frozen report of the run so far (summary.json and the closing line read it)."""
+        res = self.loop.result if self.loop is not None else RoundsResult()
+        sessions = self.fr.sessions if self.fr is not None else []
+        channels = self.io.channels if self.io is not None else None
+        starts = self.loop.round_starts if self.loop is not None else []
+        rows = self.folder.rows if self.folder is not None else []
+        tlog_frames = self.tlog.frames if self.tlog is not None else 0
+        files = tuple(f for f in ("summary.json", "rounds.csv", "trajectories.csv",
+                                  "mission.tlog", "convergence.png")
+                      if self.folder is not None
+                      and (f == "summary.json" or (self.folder.dir / f).exists()))
+        return RunReport(
+            mission=self.mission, mode=self.mode, exit_code=self.exit_code,
+            message=self.message, stop_reason=self.stop_reason, **freeze_result(res),
+            vehicles=tuple(vehicle_story(sessions, channels, self.urls, starts, self.t0,
+                                         self.end_states)),
+            traffic=MappingProxyType(traffic_totals(self.io, rows, res.model_tx, tlog_frames)),
+            files=files)
 
     async def main(self) -> int:
         """Open links, then the run folder, then fly; close everything whatever happens."""
@@ -228,8 +267,8 @@ class _Context:
             try:
                 self.folder = RunFolder(self.out_dir)
                 self.tlog = TlogWriter(self.folder.tlog_path)
-                self.twins.io.attach_tlog(self.tlog)
-                self.folder.write_summary(build_summary(self))
+                self.io.attach_tlog(self.tlog)
+                self.folder.write_summary(build_summary(self.report()))
             except OSError as exc:
                 return self._error(EXIT_FAILED, f"cannot write the run folder {self.out_dir}: "
                                                 f"{exc}")
@@ -249,12 +288,37 @@ class _Context:
         sessions = [VehicleSession(i, sysid or 0, session_config(self.mission, i, self.opts),
                                    compid=compids[i])
                     for i, (_, sysid) in enumerate(vehicles)]
-        self.twins = twins = Twins(sessions, Clock(), self.opts.tick_s, self.opts.startup_wave)
-        twins.io = FleetIO(vehicles, twins.on_message, round_traffic=self.traffic,
-                           signing_key=key, gcs_forward=self.mission.gcs_forward,
-                           compids=compids, on_gcs=twins.on_gcs_message,
-                           sockets=self._sockets, decode=TWIN_DECODES)
-        await twins.io.open()
+        self.fr = FleetRound(sessions, RoundSpec.from_mission(self.mission,
+                                                              self.opts.startup_wave),
+                             stream_counts=self._stream_counts)
+        self.io = FleetIO(vehicles, self._on_message, round_traffic=self.traffic,
+                          signing_key=key, gcs_forward=self.mission.gcs_forward,
+                          compids=compids, on_gcs=self._on_gcs, sockets=self._sockets,
+                          decode=TWIN_DECODES)
+        await self.io.open()
+
+    def _on_message(self, index: int, msg: mavlink2.MAVLink_message) -> None:
+        fr = self.fr
+        fr.handle(index, msg, time.monotonic())
+        if fr.in_round and not fr.awaited:
+            self.wake.set()
+
+    def _on_gcs(self, msg: mavlink2.MAVLink_message) -> None:
+        self.fr.note_gcs(msg, time.monotonic())
+
+    def _stream_counts(self, index: int, msg_ids: tuple[int, ...]) -> dict[int, int]:
+        """Frames received so far of each of `msg_ids` on vehicle `index`'s link."""
+        msgs = self.io.channels[index].traffic.msgs
+        counts = {}
+        for mid in msg_ids:
+            cls = mavlink2.mavlink_map.get(mid)
+            entry = msgs.get(("rx", cls.msgname)) if cls is not None else None
+            counts[mid] = entry[0] if entry else 0
+        return counts
+
+    def _send(self, msgs) -> int:
+        channels = self.io.channels
+        return sum(channels[i].send(m) for i, m in msgs)
 
     def _compids(self) -> list[int]:
         if self.mission.vehicles.emulate is not None:
@@ -275,92 +339,117 @@ class _Context:
             raise LinkOpenError(f"cannot start the embedded emulator fleet: {exc}") from None
         return list(zip(self.urls, sysids, strict=True))
 
+    # ---- waiting ------------------------------------------------------------------------
+    async def until(self, done: Callable[[float], bool], timeout_s: float, *,
+                    abort: asyncio.Event | None = None, poll_s: float = 0.02,
+                    report: Callable[[], None] | None = None) -> bool:
+        """Wait until `done(now)` (server clock), False after `timeout_s`; raises SignalStopError
+        when `abort` (default: the first signal) is set. `report` runs about twice a second."""
+        abort = self.stop.event if abort is None else abort
+        deadline = time.monotonic() + timeout_s
+        shown = -math.inf
+        while True:
+            now = time.monotonic()
+            if abort.is_set():
+                raise SignalStopError(self.stop.signal_name)
+            if done(now):
+                return True
+            if now >= deadline:
+                return False
+            if report is not None and now - shown >= 0.5:
+                shown = now
+                report()
+            self.wake.clear()
+            try:
+                async with asyncio.timeout(min(poll_s, deadline - now)):
+                    await self.wake.wait()
+            except TimeoutError:  # the poll period passed: look again
+                pass
+
+    async def _poll_forever(self) -> None:
+        """Send what the fleet round has due, every `tick_s` (the poll task)."""
+        while True:
+            self._send(self.fr.poll(time.monotonic()))
+            await asyncio.sleep(self.opts.tick_s)
+
+    # ---- flying and landing -------------------------------------------------------------
     async def _fly_and_land(self) -> None:
         """Fly; then, whatever happened, land (the outermost scope owns the landing)."""
-        twins = self.twins
-        self.loop = RoundLoop(self.mission, twins, self.folder, self.origin, self.traffic,
-                              self.progress, tlog=self.tlog)
-        if self.fleet is not None:
-            self.loop.vehicle_clock = lambda: self.fleet.sim_time_s
-        if self.opts.on_round is not None:
-            self.loop.on_round = lambda t: self.opts.on_round(t, self.fleet)
-        ticker = asyncio.create_task(twins.tick_forever())
+        lockstep = getattr(self.fleet, "coupled", False)
+        self.loop = RoundLoop(
+            self.mission, self.fr, self.folder, self.traffic, self.progress, send=self._send,
+            wait=lambda done, timeout: self.until(done, timeout, poll_s=0.05),
+            tlog=self.tlog,
+            vehicle_clock=(lambda: self.fleet.sim_time_s) if self.fleet is not None else None,
+            on_begin=self._advance if lockstep else None,
+            on_round=(lambda t: self.opts.on_round(t, self.fleet))
+            if self.opts.on_round is not None else None)
         code = EXIT_FAILED
-        try:
-            code = await self._race(self._fly())
-        finally:
+        async with asyncio.TaskGroup() as tg:
+            poller = tg.create_task(self._poll_forever())
             try:
-                await self._land()
+                code = await self._fly_guarded()
             finally:
-                ticker.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await ticker
-                self.exit_code = self._judge_landing(code)
+                try:
+                    await self._land()
+                finally:
+                    poller.cancel()
+                    self.exit_code = self._judge_landing(code)
 
-    async def _race(self, coro) -> int:
-        """Run the mission until it ends or a signal arrives (then it is cancelled)."""
-        task = asyncio.ensure_future(coro)
-        waiter = asyncio.ensure_future(self.stop.event.wait())
+    async def _advance(self) -> None:
+        """Lockstep: the embedded emulator advances its simulated time for this round."""
+        await asyncio.to_thread(self.fleet.advance_round)
+
+    async def _fly_guarded(self) -> int:
+        """Fly the mission; a signal, an abort or a failure becomes the exit code (landing
+        follows in the caller whatever happened)."""
         try:
-            await asyncio.wait({task, waiter}, return_when=asyncio.FIRST_COMPLETED)
-        finally:
-            waiter.cancel()
-            if not task.done():
-                task.cancel()
-                with contextlib.suppress(asyncio.CancelledError, Exception):
-                    await task
-        if self.stop.event.is_set() and (task.cancelled() or not task.exception()):
+            await self._fly()
+            return EXIT_OK
+        except SignalStopError:
             self.message = f"interrupted by {self.stop.signal_name}"
             self.stop_reason = f"interrupted ({self.stop.signal_name})"
             return self.stop.code
-        try:
-            self.result = task.result()
-            return EXIT_OK
         except MissionAbortError as exc:
             self.stop_reason = exc.reason
             return self._error(exc.code, str(exc))
-        except Exception as exc:  # whatever failed, the vehicles land first (in the caller)
+        except Exception as exc:  # whatever failed (a NaN, a full disk): land, then report it
             self.stop_reason = "error"
             return self._error(EXIT_FAILED, f"{self.stage} failed: {_describe(exc)}")
 
-    async def _fly(self) -> RoundsResult:
-        twins, f = self.twins, self.mission.flight
-        n = len(twins.sessions)
+    async def _fly(self) -> None:
+        fr, f = self.fr, self.mission.flight
+        n = len(fr.sessions)
         need = max(1, math.ceil(f.min_live_fraction * n - 1e-9))
         self.stage = "connecting"
-        await twins.wait_phases(lambda s: s.ever_heard, f.connect_timeout_s,
-                                report=self._phases("start-up"))
-        now = twins.clock.now()
-        for s in twins.sessions:
-            if not s.ever_heard:
-                s.give_up(f"never answered within {f.connect_timeout_s:g} s", now)
-        heard = sum(s.ever_heard for s in twins.sessions)
-        if heard < need:  # do not arm anything: the swarm cannot fly as planned
-            raise MissionAbortError(EXIT_BAD_INPUT, startup_failures(twins.sessions, heard, need,
+        await self.until(lambda _: fr.all(heard), f.connect_timeout_s,
+                         report=self._phases("start-up"))
+        now = time.monotonic()
+        fr.give_up(heard, f"never answered within {f.connect_timeout_s:g} s", now)
+        n_heard = sum(s.ever_heard for s in fr.sessions)
+        if n_heard < need:  # do not arm anything: the swarm cannot fly as planned
+            raise MissionAbortError(EXIT_BAD_INPUT, startup_failures(fr.sessions, n_heard, need,
                                                                      "answered", self.urls))
         self.stage = "start-up"
-        await twins.wait_phases(settled, self.opts.startup_timeout_s,
-                                report=self._phases("start-up"))
+        await self.until(lambda _: fr.all(settled), self.opts.startup_timeout_s,
+                         report=self._phases("start-up"))
         self._phases("start-up")(final=True)
-        now = twins.clock.now()
-        for s in twins.sessions:
-            if not settled(s):
-                s.give_up(f"start-up timed out in {s.phase.value}", now)
-        live = len(twins.live())
+        fr.give_up(settled, "start-up timed out in {phase}", time.monotonic())
+        live = len(fr.live())
         if live < need:
-            raise MissionAbortError(EXIT_BAD_INPUT, startup_failures(twins.sessions, live, need,
+            raise MissionAbortError(EXIT_BAD_INPUT, startup_failures(fr.sessions, live, need,
                                                                      "ready", self.urls))
         self.stage = "the round loop"
         try:
-            return await self.loop.run()
+            await self.loop.run()
         except NoVehiclesError as exc:
             raise MissionAbortError(EXIT_FAILED, f"mission stopped: {exc}",
                                     "no vehicle left") from None
 
     def _phases(self, stage: str):
-        """The progress hook of `wait_phases`: report the fleet's phases in `stage`."""
+        """The progress hook of the waits: report the fleet's phases in `stage`."""
         def report(final: bool = False) -> None:
-            ss = self.twins.sessions
+            ss = self.fr.sessions
             self.progress.phases(stage, [s.phase.value for s in ss],
                                  lost=sum(s.lost for s in ss), final=final)
         return report
@@ -369,31 +458,24 @@ class _Context:
         """Land every vehicle that flew; retry until all are confirmed down, the landing
         timeout passes, or a second signal says stop waiting."""
         self.stage = "landing"
-        twins = self.twins
-        now = twins.clock.now()
-        twins.pending = set()
-        for s in twins.sessions:
-            s.start_landing(now)
+        fr = self.fr
+        fr.start_landing(time.monotonic())
         if self.opts.on_land is not None:
             self.opts.on_land(self.fleet)
         timeout = self.opts.land_wait_s
         timeout = self.mission.flight.land_timeout_s if timeout is None else timeout
-        waiter = asyncio.ensure_future(twins.wait_phases(down, timeout,
-                                                         report=self._phases("landing")))
-        hard = asyncio.ensure_future(self.stop.hard.wait())
         try:
-            await asyncio.wait({waiter, hard}, return_when=asyncio.FIRST_COMPLETED)
+            await self.until(lambda _: fr.all(down), timeout, abort=self.stop.hard,
+                             report=self._phases("landing"))
+        except SignalStopError:  # a second signal: stop waiting, report what is still up
+            pass
         finally:
-            for t in (waiter, hard):
-                t.cancel()
-            twins.send_due()  # flush the last commands
+            self._send(fr.poll(time.monotonic()))  # flush the last commands
             self._phases("landing")(final=True)
 
     def _judge_landing(self, code: int) -> int:
         """Record end states; a vehicle not confirmed down makes a clean exit non-zero."""
-        if self.twins is None:
-            return code
-        self.end_states = {s.index: s.end_state() for s in self.twins.sessions}
+        self.end_states = {s.index: s.end_state() for s in self.fr.sessions}
         up = [(i, st) for i, st in self.end_states.items() if st in ("airborne", "unreachable")]
         if not up:
             return code
@@ -410,7 +492,7 @@ class _Context:
         if self.folder is None:
             return
         try:
-            self.folder.write_summary(build_summary(self))
+            self.folder.write_summary(build_summary(self.report()))
         except OSError as exc:
             if not self.exit_code:
                 self.exit_code = EXIT_FAILED
@@ -420,8 +502,8 @@ class _Context:
 
     def close(self) -> None:
         """Close links, the emulator and the tlog (idempotent)."""
-        if self.twins is not None and self.twins.io is not None:
-            self.twins.io.close()
+        if self.io is not None:
+            self.io.close()
         if self.fleet is not None:
             self.fleet.stop()
         if self.tlog is not None:

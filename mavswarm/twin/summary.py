@@ -1,17 +1,61 @@
 """summary.json of a live run: mission, seeds, versions, result, totals, per-vehicle story
-(end state included), and the one closing line printed on stdout."""
+(end state included), and the one closing line printed on stdout; all read from a frozen
+`RunReport` that the server takes of its run (`vehicle_story` and `traffic_totals` build
+its parts from the fleet's sessions and links)."""
 
 from __future__ import annotations
 
 import bisect
 from collections import Counter
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
+from types import MappingProxyType
 
+from mavswarm.mission import Mission
 from mavswarm.twin.link import RX, TX, Traffic
 from mavswarm.twin.results import versions
+from mavswarm.twin.rounds import RoundsResult
 
-if TYPE_CHECKING:
-    from mavswarm.twin.server import _Context
+
+@dataclass(frozen=True)
+class RunReport:
+    """What a live run did, taken once (at the start and at the end) for summary.json and the
+    closing line: plain data, no links to the live objects."""
+
+    mission: Mission
+    mode: str  # emulate | connect
+    exit_code: int | None
+    message: str
+    stop_reason: str  # what cut the mission short ("" = the round loop's own reason)
+    rounds: int
+    loop_stop_reason: str
+    model_tx: int
+    final: MappingProxyType
+    reached_round: int | None
+    vehicles: tuple[dict, ...]  # vehicle_story
+    traffic: MappingProxyType  # traffic_totals
+    files: tuple[str, ...]
+
+    @property
+    def stop(self) -> str:
+        """Why the mission ended: the round loop's reason, or what cut it short."""
+        return self.stop_reason or self.loop_stop_reason or (
+            "interrupted" if self.rounds else "not started")
+
+    def lost_counts(self) -> tuple[int, int]:
+        """(vehicles lost at any time, vehicles lost at the end)."""
+        ever = sum(1 for v in self.vehicles if any(e["event"] == "lost" for e in v["events"]))
+        return ever, sum(1 for v in self.vehicles if v["lost"])
+
+    def end_state_counts(self) -> dict[str, int]:
+        """How many vehicles ended in each end state."""
+        return dict(Counter(v["end_state"] for v in self.vehicles))
+
+
+def freeze_result(res: RoundsResult) -> dict:
+    """The RunReport fields of a round loop's result."""
+    return {"rounds": res.rounds, "loop_stop_reason": res.stop_reason,
+            "model_tx": res.model_tx, "final": MappingProxyType(dict(res.final)),
+            "reached_round": res.reached_round}
 
 
 def _round_at(starts: list[float], t: float) -> int:
@@ -19,25 +63,22 @@ def _round_at(starts: list[float], t: float) -> int:
     return max(0, bisect.bisect_right(starts, t) - 1)
 
 
-def vehicle_story(ctx: _Context) -> list[dict]:
+def vehicle_story(sessions, channels, urls: list[str], starts: list[float], t0: float,
+                  end_states: dict[int, str]) -> list[dict]:
     """Per vehicle: link, final phase, failure, events (with round), command results, traffic."""
-    twins = ctx.twins
-    if twins is None:
-        return []
-    starts = ctx.loop.round_starts if ctx.loop is not None else []
     out = []
-    for s in twins.sessions:
-        ch = twins.io.channels[s.index] if twins.io is not None else None
+    for s in sessions:
+        ch = channels[s.index] if channels is not None else None
         results = Counter(f"{r.label}: {r.result}" for r in s.commands.log)
-        rejected = [{"t_s": r.time_s - ctx.t0, "command": r.command, "label": r.label,
+        rejected = [{"t_s": r.time_s - t0, "command": r.command, "label": r.label,
                      "result": r.result, "attempts": r.attempts}
                     for r in s.commands.log if r.result != "ACCEPTED"]
         traffic = ch.traffic if ch is not None else Traffic()
         out.append({
-            "index": s.index, "sysid": s.sysid, "url": ctx.urls[s.index] if ctx.urls else None,
-            "phase": s.phase.value, "end_state": ctx.end_states.get(s.index, s.end_state()),
+            "index": s.index, "sysid": s.sysid, "url": urls[s.index] if urls else None,
+            "phase": s.phase.value, "end_state": end_states.get(s.index, s.end_state()),
             "lost": s.lost, "failure": s.failure or None,
-            "events": [{"t_s": t - ctx.t0, "round": _round_at(starts, t), "event": e}
+            "events": [{"t_s": t - t0, "round": _round_at(starts, t), "event": e}
                        for t, e in s.events],
             "commands": dict(sorted(results.items())), "commands_not_accepted": rejected,
             "command_resends": s.commands.resends, "setpoint_restreams": s.restreams,
@@ -48,19 +89,16 @@ def vehicle_story(ctx: _Context) -> list[dict]:
     return out
 
 
-def traffic_totals(ctx: _Context) -> dict:
+def traffic_totals(io, rows: list[dict], model_tx: int, tlog_frames: int) -> dict:
     """Whole-run traffic: per direction and message type, drops, decision vs background."""
     total = Traffic()
-    twins = ctx.twins
-    if twins is not None and twins.io is not None:
-        for ch in twins.io.channels:
+    if io is not None:
+        for ch in io.channels:
             total.merge(ch.traffic)
-        shared = [t for t in twins.io.link_traffic
-                  if all(t is not ch.traffic for ch in twins.io.channels)]
+        shared = [t for t in io.link_traffic if all(t is not ch.traffic for ch in io.channels)]
         for t in shared:
             for k, v in t.drops.items():
                 total.drop(k, v)
-    rows = ctx.folder.rows if ctx.folder is not None else []
     decision_rx = sum(r["decision_rx"] for r in rows if r["round"] > 0)
     decision_tx = sum(r["decision_tx"] for r in rows if r["round"] > 0)
     decision = sum(r["decision_msgs"] for r in rows if r["round"] > 0)
@@ -73,11 +111,11 @@ def traffic_totals(ctx: _Context) -> dict:
         "decision_msgs": decision, "decision_bytes": decision_bytes,
         "background_msgs": n_rx + n_tx - decision,
         "background": _background(total, decision_rx, decision_tx),
-        "model_tx": ctx.result.model_tx if ctx.loop is None else ctx.loop.result.model_tx,
+        "model_tx": model_tx,
         "dropped": sum(total.drops.values()),
-        "gcs_forwarded_frames": twins.io.gcs_frames if twins and twins.io else 0,
-        "gcs_to_vehicle_frames": twins.io.gcs_to_vehicles if twins and twins.io else 0,
-        "tlog_frames": ctx.tlog.frames if ctx.tlog is not None else 0,
+        "gcs_forwarded_frames": io.gcs_frames if io is not None else 0,
+        "gcs_to_vehicle_frames": io.gcs_to_vehicles if io is not None else 0,
+        "tlog_frames": tlog_frames,
     }
 
 
@@ -94,72 +132,40 @@ def _background(total: Traffic, decision_rx: int, decision_tx: int) -> dict[str,
             "setpoint_restreams_and_startup": setpoints, "telemetry_streams": telemetry}
 
 
-def _result(ctx: _Context):
-    return ctx.loop.result if ctx.loop is not None else ctx.result
-
-
-def stop_reason(ctx: _Context) -> str:
-    """Why the mission ended: the round loop's reason, or what cut it short."""
-    res = _result(ctx)
-    return ctx.stop_reason or res.stop_reason or ("interrupted" if res.rounds else "not started")
-
-
-def lost_counts(ctx: _Context) -> tuple[int, int]:
-    """(vehicles lost at any time, vehicles lost at the end)."""
-    if ctx.twins is None:
-        return 0, 0
-    ss = ctx.twins.sessions
-    ever = sum(1 for s in ss if any(e == "lost" for _, e in s.events))
-    return ever, sum(1 for s in ss if s.lost)
-
-
-def end_state_counts(ctx: _Context) -> dict[str, int]:
-    """How many vehicles ended in each end state."""
-    if ctx.twins is None:
-        return {}
-    return dict(Counter(ctx.end_states.get(s.index, s.end_state()) for s in ctx.twins.sessions))
-
-
-def build_summary(ctx: _Context) -> dict:
+def build_summary(r: RunReport) -> dict:
     """The whole summary.json; `complete` is True only after a clean end (exit code 0)."""
-    m = ctx.mission
-    res = _result(ctx)
-    story = vehicle_story(ctx)
+    m = r.mission
     lost = [{"vehicle": v["index"], "round": e["round"], "t_s": e["t_s"]}
-            for v in story for e in v["events"] if e["event"] == "lost"]
-    ever, at_end = lost_counts(ctx)
-    files = [f for f in ("summary.json", "rounds.csv", "trajectories.csv", "mission.tlog",
-                         "convergence.png")
-             if ctx.folder is not None and (f == "summary.json" or (ctx.folder.dir / f).exists())]
+            for v in r.vehicles for e in v["events"] if e["event"] == "lost"]
+    ever, at_end = r.lost_counts()
     return {
-        "kind": "live", "complete": ctx.exit_code == 0, "exit_code": ctx.exit_code,
-        "message": ctx.message, "mission": m,
+        "kind": "live", "complete": r.exit_code == 0, "exit_code": r.exit_code,
+        "message": r.message, "mission": m,
         "seeds": {"mission_seed": m.seed, "decision_streams": f"BatchRng({m.seed}, runs=1)",
-                  "emulator_seed": m.seed if ctx.mode == "emulate" else None},
-        "versions": versions(), "vehicles_mode": ctx.mode,
+                  "emulator_seed": m.seed if r.mode == "emulate" else None},
+        "versions": versions(), "vehicles_mode": r.mode,
         "sensor_source": m.sensor.source,
-        "result": {"rounds": res.rounds, "stop_reason": stop_reason(ctx), "final": res.final,
-                   "rounds_to_fraction": res.reached_round, "fraction": m.metrics.fraction,
+        "result": {"rounds": r.rounds, "stop_reason": r.stop, "final": dict(r.final),
+                   "rounds_to_fraction": r.reached_round, "fraction": m.metrics.fraction,
                    "arrival_radius_m": m.metrics.arrival_radius_m},
-        "end_states": end_state_counts(ctx),
-        "not_down": [v["index"] for v in story if v["end_state"] in ("airborne", "unreachable")],
+        "end_states": r.end_state_counts(),
+        "not_down": [v["index"] for v in r.vehicles
+                     if v["end_state"] in ("airborne", "unreachable")],
         "lost": lost, "lost_ever": ever, "lost_at_end": at_end,
-        "traffic": traffic_totals(ctx),
-        "vehicles": story,
-        "files": files,
+        "traffic": dict(r.traffic),
+        "vehicles": list(r.vehicles),
+        "files": list(r.files),
     }
 
 
-def closing_line(ctx: _Context, out_dir) -> str:
+def closing_line(r: RunReport, out_dir) -> str:
     """One line on stdout, like `mavswarm simulate` prints: result, live, lost, end states."""
-    res = _result(ctx)
-    final = res.final or {}
-    n = ctx.mission.agents.count
-    ever, at_end = lost_counts(ctx)
-    states = end_state_counts(ctx)
-    down = ", ".join(f"{k} {v}" for k, v in sorted(states.items()))
-    return (f"wrote {out_dir}: {res.rounds} rounds ({stop_reason(ctx)}), "
-            f"{final.get('within', 0.0):.0%} within {ctx.mission.metrics.arrival_radius_m:g} m "
+    final = r.final or {}
+    n = r.mission.agents.count
+    ever, at_end = r.lost_counts()
+    down = ", ".join(f"{k} {v}" for k, v in sorted(r.end_state_counts().items()))
+    return (f"wrote {out_dir}: {r.rounds} rounds ({r.stop}), "
+            f"{final.get('within', 0.0):.0%} within {r.mission.metrics.arrival_radius_m:g} m "
             f"({final.get('live', 0)}/{n} live), mean {final.get('mean_m', float('nan')):.2f} m, "
-            f"{res.model_tx} model tx, {ever} vehicle(s) lost ({at_end} at the end), "
-            f"end states: {down or 'none'}, exit {ctx.exit_code}")
+            f"{r.model_tx} model tx, {ever} vehicle(s) lost ({at_end} at the end), "
+            f"end states: {down or 'none'}, exit {r.exit_code}")

@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavswarm.twin.commands import CommandQueue
 from mavswarm.geodesy import horizontal_distance_m
+from mavswarm.twin.commands import CommandQueue
 from mavswarm.twin.session_safety import SafetyMixin
 from mavswarm.twin.vehicle_state import (
     ARMED_FLAG,
@@ -48,7 +48,15 @@ from mavswarm.twin.vehicle_state import (
     Telemetry,
 )
 
-__all__ = ["Phase", "Report", "SessionConfig", "Telemetry", "VehicleSession"]
+__all__ = ["Phase", "Report", "SessionConfig", "Telemetry", "VehicleSession",
+           "is_autopilot_heartbeat"]
+
+
+def is_autopilot_heartbeat(m: mavlink2.MAVLink_message, compid: int = 1) -> bool:
+    """A HEARTBEAT from the vehicle's autopilot component (what a link learns a sysid from)."""
+    return (m.get_type() == "HEARTBEAT" and m.get_srcComponent() == compid
+            and m.autopilot != mavlink2.MAV_AUTOPILOT_INVALID)
+
 
 @dataclass
 class VehicleSession(SafetyMixin):
@@ -71,7 +79,7 @@ class VehicleSession(SafetyMixin):
     restreams: int = 0
     setpoints_ignored: int = 0
     flown: bool = False  # ARM or NAV_TAKEOFF was commanded (or the vehicle was seen armed)
-    may_arm: bool = True  # the start-up pacer's token (`Twins` hands them out in waves)
+    may_arm: bool = True  # the start-up pacer's token (`FleetRound` hands them out in waves)
     stale_rounds: int = 0  # consecutive live rounds without a fresh report
     streams_confirmed: bool = False  # the streams turned off were seen to stop
 
