@@ -56,6 +56,7 @@ class FleetConfig:
     area_m: tuple[float, float] = (100.0, 100.0)
     speed_factor: float = 1.0
     lockstep: bool = False
+    coupled: bool = False  # lockstep coupled to the client's rounds (`Fleet.advance_round`)
     physics_hz: float = 50.0
     cruise_speed_m_s: float = 5.0
     spill_ne_m: tuple[float, float] = (300.0, 400.0)
@@ -95,6 +96,8 @@ class FleetConfig:
                 not isinstance(self.signing_key, bytes) or len(self.signing_key) != 32):
             _fail("signing_key", f"<{type(self.signing_key).__name__} not shown>",
                   "must be 32 bytes")
+        if self.coupled and not self.lockstep:
+            _fail("coupled", self.coupled, "needs lockstep=True")
         if self.datalink_loss_action not in (0, 1, 2, 3):
             _fail("datalink_loss_action", self.datalink_loss_action, "must be 0, 1, 2 or 3")
         self._check_lists()

@@ -5,6 +5,14 @@ reply datagrams; `Engine.tick(loss_now_s, wall_now_s)` advances simulated time b
 step (vehicle timers, kinematics, telemetry due) and returns `(i, datagram)` pairs to send.
 The socket layer (`fleet.Fleet`) only moves bytes, applies faults and keeps time. Several
 frames for one vehicle in one tick share a datagram (as PX4's UDP link does), up to ~1.4 kB.
+
+Client-coupled lockstep (`advance`): simulated time jumps as far as the physics needs, in
+macro steps of `JUMP_STEP_S` (the kinematics is exact over any step: straight lines at the
+speed limits, stopping on the target), until no vehicle is moving or timing a mode change
+(take-off, landing, disarm) and, when asked, until every position and sensor stream fell due
+once. Telemetry that falls due inside a jump is coalesced: each due stream is sent once, at
+the end, with the final state. A 5 m move at 5 m/s is one second of simulated time, and a
+few milliseconds of CPU.
 """
 
 from __future__ import annotations
@@ -15,7 +23,7 @@ from collections import Counter
 import numpy as np
 
 from mavswarm.geodesy import Origin
-from sim_backend import streams
+from sim_backend import px4, streams
 from sim_backend.config import FleetConfig
 from sim_backend.kinematics import Bodies, step
 from sim_backend.state import FleetArrays
@@ -24,6 +32,10 @@ from sim_backend.wire import BatchEncoder, Link
 
 MAX_DATAGRAM = 1400
 _POSITION_STREAMS = (24, 32, 33)
+JUMP_STEP_S = 0.1  # macro step of a lockstep jump (vehicle mode checks run this often)
+ROUND_STREAMS = (33, 251)  # a round's jump lasts until these fell due for every vehicle
+_TIMED_MODES = tuple(px4.custom_mode(*m) for m in (px4.TAKEOFF, px4.LAND, px4.RTL))
+_OFFBOARD = px4.custom_mode(*px4.OFFBOARD)
 
 
 def build_arrays(cfg: FleetConfig) -> FleetArrays:
@@ -118,7 +130,85 @@ class Engine:
         self.ticks += 1
         self.now_s = t = self.ticks * self.dt_s
         outbox: dict[int, list[bytes]] = {}
-        for i in np.flatnonzero(self.wake_s <= t).tolist():
+        self._tick_vehicles(np.flatnonzero(self.wake_s <= t), t, loss_now_s, outbox)
+        a = self.arrays
+        step(a.bodies, self.dt_s)
+        a.update_landed()
+        a.flight_s += self.dt_s * a.bodies.armed
+        self._streams(t, wall_now_s, outbox)
+        return self._flush(outbox)
+
+    # ----- client-coupled lockstep ----------------------------------------------------------
+    def busy(self) -> np.ndarray:
+        """(N,) vehicles that need simulated time: moving, off their target while armed,
+        falling, or in a timed mode (take-off, landing, RTL)."""
+        a = self.arrays
+        b = a.bodies
+        armed = b.armed
+        off = np.abs(b.target_m - b.pos_m).max(axis=1) > 1e-6
+        moving = np.abs(b.vel_m_s).max(axis=1) > 1e-9
+        steering = b.use_vel & (np.abs(b.vel_cmd_m_s).max(axis=1) > 1e-9)
+        falling = ~armed & (b.pos_m[:, 2] - b.ground_m > 1e-6)
+        timed = np.isin(a.custom_mode, _TIMED_MODES)
+        return (armed & (off | steering | timed)) | falling | moving
+
+    def round_until_s(self) -> float:
+        """Sim time by which every sending vehicle's position and sensor streams fell due."""
+        a = self.arrays
+        cols = [a.stream_col[m] for m in ROUND_STREAMS]
+        due = a.next_due_s[:, cols][self.can_send]
+        due = due[np.isfinite(due)]
+        return float(due.max()) if due.size else self.now_s
+
+    def advance(self, loss_now_s: float, wall_now_s: float, until_s: float | None = None,
+                max_s: float = 5.0) -> list:
+        """One lockstep jump (see module docstring): at least to `until_s`, then while anything
+        is busy, at most `max_s`; returns [(i, datagram), ...] to send."""
+        start = self.now_s
+        until = start if until_s is None else min(until_s, start + max_s)
+        k = max(1, int(round(JUMP_STEP_S / self.dt_s)))
+        outbox: dict[int, list[bytes]] = {}
+        a = self.arrays
+        while True:
+            t_left = until - self.now_s
+            if t_left <= 1e-9 and not self.busy().any():
+                break
+            if self.now_s - start >= max_s - 1e-9:
+                break
+            steps = k if t_left <= 1e-9 else max(1, min(k, math.ceil(t_left / self.dt_s - 1e-9)))
+            self.ticks += steps
+            self.now_s = t = self.ticks * self.dt_s
+            # offboard vehicles only check their setpoint stream on the loss (wall) clock,
+            # which a jump does not move: they are checked once, at the end
+            woken = (self.wake_s <= t) & (a.custom_mode != _OFFBOARD)
+            self._tick_vehicles(np.flatnonzero(woken), t, loss_now_s, outbox)
+            step(a.bodies, steps * self.dt_s)
+            a.update_landed()
+            a.flight_s += steps * self.dt_s * a.bodies.armed
+        t = self.now_s
+        self._tick_vehicles(np.flatnonzero(self.wake_s <= t), t, loss_now_s, outbox)
+        self._streams(t, wall_now_s, outbox)
+        return self._flush(outbox)
+
+    def keepalive(self, wall_now_s: float) -> list:
+        """Heartbeats of vehicles silent for over a wall second, without advancing time (a
+        coupled fleet between rounds)."""
+        a = self.arrays
+        late = (wall_now_s - self.last_hb_wall) >= 1.25
+        rows = np.flatnonzero(late & np.isfinite(a.interval_s[:, 0]) & self.can_send)
+        if rows.size == 0:
+            return []
+        self.last_hb_wall[rows] = wall_now_s
+        return [(i, f) for i, f in zip(rows.tolist(), self._encode(0, rows, self.now_s),
+                                       strict=True)]
+
+    def heartbeat(self, i: int) -> bytes:
+        """One HEARTBEAT of vehicle i now (a coupled fleet announces mode changes at once)."""
+        return self._pack(i, streams.one_message(self.arrays, 0, i, self.now_s))
+
+    def _tick_vehicles(self, rows: np.ndarray, t: float, loss_now_s: float | None,
+                       outbox: dict) -> None:
+        for i in rows.tolist():
             v = self.vehicles[i]
             try:
                 msgs = v.tick(t, loss_now_s)
@@ -128,11 +218,8 @@ class Engine:
             self.wake_s[i] = v.wake_s
             if msgs:
                 outbox.setdefault(i, []).extend(self._pack(i, m) for m in msgs)
-        a = self.arrays
-        step(a.bodies, self.dt_s)
-        a.update_landed()
-        a.flight_s += self.dt_s * a.bodies.armed
-        self._streams(t, wall_now_s, outbox)
+
+    def _flush(self, outbox: dict) -> list:
         sent = []
         for i, frames in outbox.items():
             if self.can_send[i]:

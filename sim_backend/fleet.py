@@ -6,10 +6,16 @@
 
 Time: simulated time advances in physics steps of 1/physics_hz; at `speed_factor` F it runs F
 times faster than the wall clock (falling behind gracefully when the CPU is short), with
-`lockstep=True` as fast as the CPU allows. Loss timeouts (COM_OF_LOSS_T, COM_DL_LOSS_T) run on
-wall-clock time, as PX4's rcS scales them by the speed factor: sim time / F in real-time mode,
-the wall clock in lockstep. A heartbeat also goes out at least once per wall second whatever the
-speed (MAVSDK times out after 3 s without one), e.g. in lockstep with a large slow fleet.
+`lockstep=True` as fast as the CPU allows. With `coupled=True` too (the client-coupled
+lockstep of the twin server's embedded fleet) simulated time stands still until something
+needs it: it jumps as far as the physics needs (`Engine.advance`) whenever a vehicle moves or
+times a mode change, and for one round when the client calls `advance_round()` after sending
+its setpoints (the jump lasts until every vehicle arrived and its position and sensor streams
+fell due once); telemetry inside a jump is coalesced, a HEARTBEAT announces each mode or
+arming change at once, and heartbeats keep going once per wall second while time stands
+still. Loss timeouts (COM_OF_LOSS_T, COM_DL_LOSS_T) run on wall-clock time, as PX4's rcS
+scales them by the speed factor: sim time / F in real-time mode, the wall clock in lockstep.
+A heartbeat also goes out at least once per wall second whatever the speed (MAVSDK times out after 3 s without one), e.g. in lockstep with a large slow fleet.
 
 Destinations: with a send port (PX4 layout) a vehicle sends there until the first valid MAVLink
 message arrives, then locks onto that sender for good, as a PX4 UDP link does; in udpin mode
@@ -143,7 +149,12 @@ class Fleet:
         try:
             self._wall0 = time.monotonic()
             self._ready.set()
-            await (self._run_lockstep() if self.cfg.lockstep else self._run_realtime())
+            if self.cfg.coupled:
+                await self._run_coupled()
+            elif self.cfg.lockstep:
+                await self._run_lockstep()
+            else:
+                await self._run_realtime()
         finally:
             for s in self._socks:
                 loop.remove_reader(s.fileno())
@@ -173,6 +184,40 @@ class Fleet:
         while not self._stop.is_set():
             self._tick(time.monotonic() - self._wall0)
             await asyncio.sleep(0)
+
+    async def _run_coupled(self) -> None:
+        eng = self.engine
+        self._jump(eng.round_until_s())  # publish the initial state once
+        while not self._stop.is_set():
+            if eng.busy().any():
+                self._jump(None)
+                await asyncio.sleep(0)
+                continue
+            eng.can_send = self._sendable()
+            for i, gram in eng.keepalive(time.monotonic() - self._wall0):
+                self._send(i, gram)
+            await asyncio.sleep(0.005)
+
+    def _jump(self, until_s: float | None) -> float:
+        eng = self.engine
+        eng.can_send = self._sendable()
+        for i, gram in eng.advance(self._loss_now(), time.monotonic() - self._wall0, until_s):
+            self._send(i, gram)
+        return eng.now_s
+
+    def advance_round(self) -> float:
+        """Coupled lockstep: read what the client sent (its setpoints), then jump until every
+        vehicle arrived and reported its position and reading once; returns the sim time."""
+        def run() -> float:
+            for i in range(self.cfg.count):
+                self._on_readable(i)
+            return self._jump(self.engine.round_until_s())
+        return self._call(run)
+
+    @property
+    def coupled(self) -> bool:
+        """True for the client-coupled lockstep."""
+        return self.cfg.coupled
 
     def _tick(self, wall_now: float | None) -> None:
         eng = self.engine
@@ -222,7 +267,11 @@ class Fleet:
         if self._silenced(i) or self._dropped(i):
             self._faults[i]["rx_dropped_fault"] += 1
             return
+        a = self.engine.arrays
+        word = (int(a.base_mode[i]), int(a.custom_mode[i]))
         replies, good = self.engine.receive(i, data, self._loss_now())
+        if self.cfg.coupled and word != (int(a.base_mode[i]), int(a.custom_mode[i])):
+            replies.append(self.engine.heartbeat(i))  # time may stand still: say it now
         if self.cfg.signing_key is not None:
             good = self.engine.links[i].last_signed  # only signed frames may move the link
         if good and not self.cfg.peer_only and (self._udpin[i] or not self._locked[i]):

@@ -2,7 +2,8 @@
 
 `ProcessFleet(cfg)` starts `python -m mavswarm.twin.emulator_proc`, hands it the
 `FleetConfig` (pickled over stdin) and proxies the fleet API (`endpoint`, `kill`, `revive`,
-`cut_link`, `drop_fraction`, `fail_sensor`, `counters`, `state`, `sim_time_s`, `stop`) over
+`cut_link`, `drop_fraction`, `fail_sensor`, `counters`, `state`, `sim_time_s`,
+`advance_round`, `stop`) over
 the child's stdin/stdout. The child ignores SIGINT/SIGTERM (a Ctrl-C reaches the whole process
 group, and the server still has to land the vehicles) and exits when told to or when its
 stdin closes (the server died).
@@ -84,6 +85,15 @@ class ProcessFleet:
 
     def fail_sensor(self, i: int, failed: bool = True) -> None:
         self._call("fail_sensor", i, failed)
+
+    def advance_round(self) -> float:
+        """Coupled lockstep: one round's jump of simulated time (see `Fleet.advance_round`)."""
+        return self._call("advance_round")
+
+    @property
+    def coupled(self) -> bool:
+        """True for the client-coupled lockstep."""
+        return self.cfg.coupled
 
     def counters(self, i: int) -> dict:
         return self._call("counters", i)

@@ -127,15 +127,16 @@ TELEMETRY_BUDGET_MSGS_S = 20_000.0  # position + reading messages per wall secon
 
 def telemetry_rate_hz(mission: Mission, opts: TwinOptions) -> float:
     """The position/reading rate per vehicle (vehicle time): `opts.telemetry_hz`, else 5 Hz,
-    lowered (to at least 0.5 Hz) so that an emulated fleet at its speed factor (lockstep
-    counted as 20x) stays within TELEMETRY_BUDGET_MSGS_S of wall-clock traffic."""
+    lowered (to at least 0.5 Hz) so that an emulated fleet at its speed factor stays within
+    TELEMETRY_BUDGET_MSGS_S of wall-clock traffic. The embedded lockstep coalesces the
+    telemetry of each jump of simulated time (one position and reading per round), so it
+    keeps 5 Hz."""
     if opts.telemetry_hz is not None:
         return opts.telemetry_hz
     em = mission.vehicles.emulate
-    if em is None:
+    if em is None or em.lockstep:
         return 5.0
-    speed = 20.0 if em.lockstep else em.speed_factor
-    per_hz = 2 * mission.agents.count * speed  # position + reading, wall msgs/s per Hz
+    per_hz = 2 * mission.agents.count * em.speed_factor  # position + reading, wall msgs/s per Hz
     return max(0.5, min(5.0, TELEMETRY_BUDGET_MSGS_S / per_hz))
 
 
