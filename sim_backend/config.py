@@ -57,6 +57,7 @@ class FleetConfig:
     speed_factor: float = 1.0
     lockstep: bool = False
     coupled: bool = False  # lockstep coupled to the client's rounds (`Fleet.advance_round`)
+    control_port: int | None = None  # coupled: the only host port whose ADVANCE datagrams count
     physics_hz: float = 50.0
     cruise_speed_m_s: float = 5.0
     spill_ne_m: tuple[float, float] = (300.0, 400.0)
@@ -98,6 +99,8 @@ class FleetConfig:
                   "must be 32 bytes")
         if self.coupled and not self.lockstep:
             _fail("coupled", self.coupled, "needs lockstep=True")
+        if self.control_port is not None:
+            _check_port("control_port", self.control_port)
         if self.datalink_loss_action not in (0, 1, 2, 3):
             _fail("datalink_loss_action", self.datalink_loss_action, "must be 0, 1, 2 or 3")
         self._check_lists()

@@ -153,12 +153,14 @@ class Engine:
         return (armed & (off | steering | timed)) | falling | moving
 
     def round_until_s(self) -> float:
-        """Sim time by which every sending vehicle's position and sensor streams fell due."""
+        """Sim time by which every sending vehicle's position and sensor streams fell due after
+        now (at least one physics step on: a round's reports must be newer than its start)."""
         a = self.arrays
         cols = [a.stream_col[m] for m in ROUND_STREAMS]
         due = a.next_due_s[:, cols][self.can_send]
         due = due[np.isfinite(due)]
-        return float(due.max()) if due.size else self.now_s
+        soonest = self.now_s + self.dt_s
+        return max(float(due.max()), soonest) if due.size else soonest
 
     def advance(self, loss_now_s: float, wall_now_s: float, until_s: float | None = None,
                 max_s: float = 5.0) -> list:
@@ -190,11 +192,11 @@ class Engine:
         self._streams(t, wall_now_s, outbox)
         return self._flush(outbox)
 
-    def keepalive(self, wall_now_s: float) -> list:
-        """Heartbeats of vehicles silent for over a wall second, without advancing time (a
-        coupled fleet between rounds)."""
+    def keepalive(self, wall_now_s: float, period_s: float = 1.0) -> list:
+        """Heartbeats of vehicles silent for `period_s` wall seconds, without advancing time
+        (a coupled fleet between rounds)."""
         a = self.arrays
-        late = (wall_now_s - self.last_hb_wall) >= 1.25
+        late = (wall_now_s - self.last_hb_wall) >= period_s
         rows = np.flatnonzero(late & np.isfinite(a.interval_s[:, 0]) & self.can_send)
         if rows.size == 0:
             return []

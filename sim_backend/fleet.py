@@ -8,14 +8,16 @@ Time: simulated time advances in physics steps of 1/physics_hz; at `speed_factor
 times faster than the wall clock (falling behind gracefully when the CPU is short), with
 `lockstep=True` as fast as the CPU allows. With `coupled=True` too (the client-coupled
 lockstep of the twin server's embedded fleet) simulated time stands still until something
-needs it: it jumps as far as the physics needs (`Engine.advance`) whenever a vehicle moves or
-times a mode change, and for one round when the client calls `advance_round()` after sending
-its setpoints (the jump lasts until every vehicle arrived and its position and sensor streams
-fell due once); telemetry inside a jump is coalesced, a HEARTBEAT announces each mode or
-arming change at once, and heartbeats keep going once per wall second while time stands
-still. Loss timeouts (COM_OF_LOSS_T, COM_DL_LOSS_T) run on wall-clock time, as PX4's rcS
+needs it: for one round, when the client calls `advance_round()` after sending its setpoints
+(or sends `ADVANCE` to `control_endpoint()` from `host:control_port`), it jumps as far as the
+physics needs (`Engine.advance`: until every vehicle arrived and its position and sensor
+streams fell due once); between rounds, while a vehicle climbs or lands, it runs at up to
+FREE_SPEED times the wall clock. Telemetry inside a jump is coalesced, a HEARTBEAT announces
+each mode or arming change at once, and heartbeats keep going every KEEPALIVE_S while time
+stands still. Loss timeouts (COM_OF_LOSS_T, COM_DL_LOSS_T) run on wall-clock time, as PX4's rcS
 scales them by the speed factor: sim time / F in real-time mode, the wall clock in lockstep.
-A heartbeat also goes out at least once per wall second whatever the speed (MAVSDK times out after 3 s without one), e.g. in lockstep with a large slow fleet.
+A heartbeat also goes out at least once per wall second whatever the speed (MAVSDK times out
+after 3 s without one), e.g. in lockstep with a large slow fleet.
 
 Destinations: with a send port (PX4 layout) a vehicle sends there until the first valid MAVLink
 message arrives, then locks onto that sender for good, as a PX4 UDP link does; in udpin mode
@@ -53,6 +55,13 @@ from sim_backend.engine import Engine
 __all__ = ["Fleet", "FleetConfig"]
 _RX_BURST = 256
 _MIN_SLEEP_S = 0.001
+ADVANCE = b"ADVANCE"  # the coupled lockstep's round request on the control socket
+KEEPALIVE_S = 0.75  # coupled fleet, time standing still: heartbeats this often (wall)
+# coupled fleet, busy between rounds (climbing, landing): simulated time runs up to this many
+# times the wall clock, and each vehicle's coalesced telemetry goes out about every
+# max(0.05 s, N / FREE_MSGS_S) wall seconds (so a thousand vehicles do not flood the client)
+FREE_SPEED = 100.0
+FREE_MSGS_S = 1000.0
 
 
 class Fleet:
@@ -81,6 +90,8 @@ class Fleet:
         self._error: BaseException | None = None
         self._wall0 = 0.0
         self._closed = False
+        self._control: socket.socket | None = None
+        self.control_rejected = 0
 
     # ----- lifecycle -------------------------------------------------------------------------
     def start(self) -> Fleet:
@@ -97,6 +108,10 @@ class Fleet:
                 s.bind((self.cfg.bind_address(), port))
                 s.setblocking(False)
                 self._endpoints.append(s.getsockname()[:2])
+            if self.cfg.coupled:
+                self._control = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                self._control.bind((self.cfg.bind_address(), 0))
+                self._control.setblocking(False)
         except OSError as exc:
             self._close_sockets()
             raise OSError(f"cannot bind vehicle socket on {self.cfg.bind_address()}: {exc}") \
@@ -129,6 +144,8 @@ class Fleet:
     def _close_sockets(self) -> None:
         for s in self._socks:
             s.close()
+        if self._control is not None:
+            self._control.close()
 
     def _run_thread(self) -> None:
         loop = asyncio.new_event_loop()
@@ -146,6 +163,8 @@ class Fleet:
         self._stop = asyncio.Event()
         for i, s in enumerate(self._socks):
             loop.add_reader(s.fileno(), self._on_readable, i)
+        if self._control is not None:
+            loop.add_reader(self._control.fileno(), self._on_control)
         try:
             self._wall0 = time.monotonic()
             self._ready.set()
@@ -158,6 +177,8 @@ class Fleet:
         finally:
             for s in self._socks:
                 loop.remove_reader(s.fileno())
+            if self._control is not None:
+                loop.remove_reader(self._control.fileno())
 
     # ----- clocks ----------------------------------------------------------------------------
     def _loss_now(self) -> float:
@@ -188,31 +209,54 @@ class Fleet:
     async def _run_coupled(self) -> None:
         eng = self.engine
         self._jump(eng.round_until_s())  # publish the initial state once
+        emit_s = max(0.05, self.cfg.count / FREE_MSGS_S)
         while not self._stop.is_set():
-            if eng.busy().any():
-                self._jump(None)
-                await asyncio.sleep(0)
+            if eng.busy().any():  # climbing or landing: paced, coalesced
+                self._jump(None, max_s=FREE_SPEED * emit_s)
+                await asyncio.sleep(emit_s)
                 continue
             eng.can_send = self._sendable()
-            for i, gram in eng.keepalive(time.monotonic() - self._wall0):
+            for i, gram in eng.keepalive(time.monotonic() - self._wall0, KEEPALIVE_S):
                 self._send(i, gram)
             await asyncio.sleep(0.005)
 
-    def _jump(self, until_s: float | None) -> float:
+    def _jump(self, until_s: float | None, max_s: float = 5.0) -> float:
         eng = self.engine
         eng.can_send = self._sendable()
-        for i, gram in eng.advance(self._loss_now(), time.monotonic() - self._wall0, until_s):
+        for i, gram in eng.advance(self._loss_now(), time.monotonic() - self._wall0, until_s,
+                                   max_s):
             self._send(i, gram)
         return eng.now_s
 
     def advance_round(self) -> float:
         """Coupled lockstep: read what the client sent (its setpoints), then jump until every
         vehicle arrived and reported its position and reading once; returns the sim time."""
-        def run() -> float:
-            for i in range(self.cfg.count):
-                self._on_readable(i)
-            return self._jump(self.engine.round_until_s())
-        return self._call(run)
+        return self._call(self._round)
+
+    def _round(self) -> float:
+        for i in range(self.cfg.count):
+            self._on_readable(i)
+        return self._jump(self.engine.round_until_s())
+
+    def control_endpoint(self) -> tuple[str, int] | None:
+        """(host, port) of the coupled fleet's control socket (ADVANCE requests)."""
+        return None if self._control is None else self._control.getsockname()[:2]
+
+    def _on_control(self) -> None:
+        """ADVANCE from the client's control port: one round's jump (anything else is
+        counted and ignored)."""
+        want = (self.cfg.host, self.cfg.control_port)
+        for _ in range(_RX_BURST):
+            try:
+                data, addr = self._control.recvfrom(64)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            if data == ADVANCE and (self.cfg.control_port is None or addr == want):
+                self._round()
+            else:
+                self.control_rejected += 1
 
     @property
     def coupled(self) -> bool:

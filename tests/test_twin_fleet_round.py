@@ -25,6 +25,7 @@ class Harness:
     def __init__(self, n: int, virtual: bool = False, round_timeout_s: float = 5.0) -> None:
         homes = [[0.0, 8.0 * i] for i in range(n)]  # north, east
         self.engine = Engine(FleetConfig(count=n, origin=ORIGIN, homes_ne_m=homes, lockstep=True,
+                                         listen_ports=[0] * n, send_ports=[None] * n,
                                          spill_ne_m=SPILL_XY[::-1], sensor_rate_hz=5.0,
                                          stream_rates_hz={"GLOBAL_POSITION_INT": 5.0}))
         cfg = SessionConfig(layer_alt_m=5.0, virtual_sensor=virtual)

@@ -10,6 +10,11 @@ OS-chosen loopback port and talks only to its server socket (`peer_only`: datagr
 other address are dropped, so nobody else can take a vehicle's link over), and the server's
 link accepts only vehicle i's address: `udpin:127.0.0.1:<server port>?peer=127.0.0.1:<vehicle
 port>`. Vehicles beyond 254 share system ids (each has its own port, so the links stay apart).
+
+With `vehicles.emulate.lockstep` the fleet runs the client-coupled lockstep: simulated time
+stands still between the server's rounds and, after each round's setpoints, the server sends
+one `ADVANCE` datagram from its control socket (`LockstepControl`) and the fleet jumps as far
+as the physics needs (docs/twin.md, "Lockstep").
 """
 
 from __future__ import annotations
@@ -44,12 +49,38 @@ def _server_sockets(n: int) -> list[socket.socket]:
     return socks
 
 
+class LockstepControl:
+    """The server's side of the coupled lockstep: one loopback socket that asks the fleet to
+    advance one round (the fleet accepts the request from this socket's port only)."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.port = self.sock.getsockname()[1]
+        self.fleet_addr: tuple[str, int] | None = None
+        self.requests = 0
+
+    def advance(self) -> None:
+        """Ask for one round's jump of simulated time (after the round's setpoints went out)."""
+        from sim_backend.fleet import ADVANCE
+
+        self.sock.sendto(ADVANCE, self.fleet_addr)
+        self.requests += 1
+
+    def close(self) -> None:
+        """Close the socket (idempotent)."""
+        self.sock.close()
+
+
 def start_fleet(mission: Mission, signing_key: bytes | None,
                 streams: tuple[tuple[int, float], ...], in_process: bool = False,
-                ) -> tuple[object, list[str], list[int], list[socket.socket]]:
+                ) -> tuple[object, list[str], list[int], list[socket.socket],
+                           LockstepControl | None]:
     """Start the fleet (a child process, or a thread of this one) with the twin's stream plan
     `streams` ((message id, Hz) pairs) as its default rates; returns (fleet, urls, sysids,
-    the server's bound sockets). The caller stops the fleet and closes the sockets."""
+    the server's bound sockets, the lockstep control or None). The caller stops the fleet
+    and closes the sockets and the control."""
     from mavswarm.twin.emulator_proc import ProcessFleet
     from sim_backend.fleet import Fleet, FleetConfig
     from sim_backend.streams import DEFAULT_RATES_HZ
@@ -64,6 +95,7 @@ def start_fleet(mission: Mission, signing_key: bytes | None,
     chem_hz = rates.pop(251, 1.0)
     socks = _server_sockets(n)
     ports = [s.getsockname()[1] for s in socks]
+    control = LockstepControl() if em.lockstep else None
     cfg = FleetConfig(
         count=n, host="127.0.0.1", listen_ports=[0] * n, send_ports=ports, peer_only=True,
         sysids=sysids,
@@ -72,16 +104,21 @@ def start_fleet(mission: Mission, signing_key: bytes | None,
         physics_hz=em.physics_hz,
         spill_ne_m=(mission.spill.y_m, mission.spill.x_m), plume=mission.sensor.plume,
         sigma_m=mission.sensor.sigma_m, sensor_rate_hz=chem_hz, gps_noise_m=em.gps_noise_m,
-        seed=mission.seed, signing_key=signing_key, stream_rates_hz=rates)
+        seed=mission.seed, signing_key=signing_key, stream_rates_hz=rates,
+        control_port=control.port if control is not None else None)
     fleet = Fleet(cfg) if in_process else ProcessFleet(cfg)
     try:
         fleet.start()
         urls = [f"udpin:127.0.0.1:{sp}?peer={host}:{port}"
                 for sp, (host, port) in zip(ports, (fleet.endpoint(i) for i in range(n)),
                                             strict=True)]
+        if control is not None:
+            control.fleet_addr = fleet.control_endpoint()
     except BaseException:
         fleet.stop()
         for s in socks:
             s.close()
+        if control is not None:
+            control.close()
         raise
-    return fleet, urls, sysids, socks
+    return fleet, urls, sysids, socks, control

@@ -48,6 +48,7 @@ class ProcessFleet:
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
         self._lock = threading.Lock()
         self._endpoints: list[tuple[str, int]] = []
+        self._control: tuple[str, int] | None = None
 
     def start(self) -> ProcessFleet:
         """Send the config, wait until every vehicle socket is bound."""
@@ -56,7 +57,7 @@ class ProcessFleet:
         if status != "ok":
             self.stop()
             raise RuntimeError(f"emulator process failed to start: {payload}")
-        self._endpoints = payload
+        self._endpoints, self._control = payload
         return self
 
     def _call(self, name: str, *args):
@@ -85,6 +86,10 @@ class ProcessFleet:
 
     def fail_sensor(self, i: int, failed: bool = True) -> None:
         self._call("fail_sensor", i, failed)
+
+    def control_endpoint(self) -> tuple[str, int] | None:
+        """Where the coupled fleet takes ADVANCE requests."""
+        return self._control
 
     def advance_round(self) -> float:
         """Coupled lockstep: one round's jump of simulated time (see `Fleet.advance_round`)."""
@@ -156,7 +161,8 @@ def main() -> None:
         _send(fout, ("error", repr(exc)))
         return
     try:
-        _send(fout, ("ok", [fleet.endpoint(i) for i in range(cfg.count)]))
+        _send(fout, ("ok", ([fleet.endpoint(i) for i in range(cfg.count)],
+                            fleet.control_endpoint())))
         _serve(fleet, fin, fout)
     finally:
         fleet.stop()

@@ -58,16 +58,17 @@ class RoundLoop:
     """Runs the mission's rounds over the fleet round; records each round in the run folder.
 
     `send` moves messages to the vehicles, `wait(done, timeout_s)` waits until `done(now)`,
-    `clock` is the server clock the fleet round runs on, `vehicle_clock` the vehicles' (sim)
-    time for the records, `on_begin` is awaited after each round's setpoints went out (the
-    embedded emulator's lockstep advances its simulated time there).
+    `clock` is the server clock the fleet round runs on, `vehicle_clock` the vehicles' time for
+    the records (default: the newest boot time the vehicles reported), `on_begin` is called
+    after each round's setpoints went out (the embedded emulator's lockstep is asked to
+    advance its simulated time there).
     """
 
     def __init__(self, mission: Mission, fleet: FleetRound, folder: RunFolder,
                  traffic: Traffic, progress: bool | Progress = True, *, send: Send, wait: Wait,
                  clock: Callable[[], float] = time.monotonic, tlog=None,
                  vehicle_clock: Callable[[], float] | None = None,
-                 on_begin: Callable[[], Awaitable[None]] | None = None,
+                 on_begin: Callable[[], None] | None = None,
                  on_round: Callable[[int], None] | None = None) -> None:
         self.m = mission
         self.fleet = fleet
@@ -84,7 +85,7 @@ class RoundLoop:
         self.result = RoundsResult()
         self.t0 = time.monotonic()
         self.round_starts: list[float] = []  # clock time at which round t began (0: start-up)
-        self.vehicle_clock = vehicle_clock or (lambda: time.monotonic() - self.t0)
+        self.vehicle_clock = vehicle_clock or self._reported_time_s
         self.on_begin = on_begin
         self.on_round = on_round  # optional hook called with t after each recorded round
 
@@ -128,8 +129,12 @@ class RoundLoop:
             self.targets[0, i] = target_m[0, i]
         nbytes = self.send(msgs)
         if self.on_begin is not None:
-            await self.on_begin()
+            self.on_begin()
         return len(msgs), nbytes
+
+    def _reported_time_s(self) -> float:
+        """The vehicles' clock as the twin sees it: the newest boot time reported (s)."""
+        return max((s.tel.last_boot_ms for s in self.fleet.sessions), default=0) / 1000.0
 
     async def _start_positions(self) -> FleetSnapshot:
         """The round-0 reports, taken where `mavswarm simulate` starts run 0.

@@ -223,6 +223,7 @@ class LiveRun:
         self.loop: RoundLoop | None = None
         self.urls: list[str] = []
         self._sockets = None
+        self.lockstep = None  # emulated.LockstepControl of a coupled embedded fleet
         self.exit_code: int | None = None
         self.message = ""
         self.stop_reason = ""
@@ -334,7 +335,7 @@ class LiveRun:
         from mavswarm.twin.emulated import start_fleet
 
         try:
-            self.fleet, self.urls, sysids, self._sockets = start_fleet(
+            self.fleet, self.urls, sysids, self._sockets, self.lockstep = start_fleet(
                 m, key, stream_plan(m, self.opts), self.opts.emulator_in_process)
         except (OSError, RuntimeError) as exc:
             raise LinkOpenError(f"cannot start the embedded emulator fleet: {exc}") from None
@@ -376,13 +377,11 @@ class LiveRun:
     # ---- flying and landing -------------------------------------------------------------
     async def _fly_and_land(self) -> None:
         """Fly; then, whatever happened, land (the outermost scope owns the landing)."""
-        lockstep = getattr(self.fleet, "coupled", False)
         self.loop = RoundLoop(
             self.mission, self.fr, self.folder, self.traffic, self.progress, send=self._send,
             wait=lambda done, timeout: self.until(done, timeout, poll_s=0.05),
-            tlog=self.tlog,
-            vehicle_clock=(lambda: self.fleet.sim_time_s) if self.fleet is not None else None,
-            on_begin=self._advance if lockstep else None,
+            tlog=self.tlog, vehicle_clock=self._vehicle_clock(),
+            on_begin=self.lockstep.advance if self.lockstep is not None else None,
             on_round=(lambda t: self.opts.on_round(t, self.fleet))
             if self.opts.on_round is not None else None)
         code = EXIT_FAILED
@@ -397,9 +396,12 @@ class LiveRun:
                     poller.cancel()
                     self.exit_code = self._judge_landing(code)
 
-    async def _advance(self) -> None:
-        """Lockstep: the embedded emulator advances its simulated time for this round."""
-        await asyncio.to_thread(self.fleet.advance_round)
+    def _vehicle_clock(self) -> Callable[[], float] | None:
+        """rounds.csv's vehicle_time_s: the emulator's sim time (real time and speed-factor
+        modes); for the lockstep and real vehicles, the newest boot time they reported."""
+        if self.fleet is None or self.lockstep is not None:
+            return None
+        return lambda: self.fleet.sim_time_s
 
     async def _fly_guarded(self) -> int:
         """Fly the mission; a signal, an abort or a failure becomes the exit code (landing
@@ -507,6 +509,8 @@ class LiveRun:
             self.io.close()
         if self.fleet is not None:
             self.fleet.stop()
+        if self.lockstep is not None:
+            self.lockstep.close()
         if self.tlog is not None:
             self.tlog.close()
 
