@@ -145,11 +145,12 @@ class Engine:
         a = self.arrays
         b = a.bodies
         armed = b.armed
-        off = np.abs(b.target_m - b.pos_m).max(axis=1) > 1e-6
-        moving = np.abs(b.vel_m_s).max(axis=1) > 1e-9
-        steering = b.use_vel & (np.abs(b.vel_cmd_m_s).max(axis=1) > 1e-9)
+        off = (np.abs(b.target_m - b.pos_m) > 1e-6).any(axis=1)
+        moving = (np.abs(b.vel_m_s) > 1e-9).any(axis=1)
+        steering = b.use_vel & (np.abs(b.vel_cmd_m_s) > 1e-9).any(axis=1)
         falling = ~armed & (b.pos_m[:, 2] - b.ground_m > 1e-6)
-        timed = np.isin(a.custom_mode, _TIMED_MODES)
+        cm = a.custom_mode
+        timed = (cm == _TIMED_MODES[0]) | (cm == _TIMED_MODES[1]) | (cm == _TIMED_MODES[2])
         return (armed & (off | steering | timed)) | falling | moving
 
     def round_until_s(self) -> float:

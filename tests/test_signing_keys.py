@@ -17,6 +17,7 @@ import pytest
 
 from mavswarm.mission import MissionError, mission_from_mapping
 from mavswarm.signing import SigningKey, fingerprint, load_key_env, load_key_file, unsigned_warning
+from tests.conftest import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(180)
@@ -140,12 +141,6 @@ def test_offline_run_with_key_from_the_environment_never_writes_it(tmp_path):
                                              "source": "environment $MAVSWARM_TEST_SIGNING_KEY"}
 
 
-def free_port() -> str:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return str(s.getsockname()[1])
-
-
 def emulate(*argv: str, env: dict | None = None) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "mavswarm", "emulate", *argv],
                           capture_output=True, cwd=ROOT, timeout=60, env=env)
@@ -154,13 +149,13 @@ def emulate(*argv: str, env: dict | None = None) -> subprocess.CompletedProcess:
 def test_emulate_takes_the_key_from_a_file_or_the_environment(tmp_path):
     key = secrets.token_bytes(32)
     kf = key_file(tmp_path, key)
-    r = emulate("--udpin", "--listen-base-port", free_port(), "--duration", "0.5",
+    r = emulate("--udpin", "--listen-base-port", str(free_port()), "--duration", "0.5",
                 "--signing-key-file", str(kf))
     assert r.returncode == 0, r.stderr
     assert fingerprint(key).encode() in r.stdout
     assert_no_key(r.stdout + r.stderr, key, "emulate output")
     env = {**os.environ, "MAVSWARM_TEST_EMU_KEY": key.hex()}
-    r = emulate("--udpin", "--listen-base-port", free_port(), "--duration", "0.5",
+    r = emulate("--udpin", "--listen-base-port", str(free_port()), "--duration", "0.5",
                 "--signing-key-env", "MAVSWARM_TEST_EMU_KEY", env=env)
     assert r.returncode == 0 and fingerprint(key).encode() in r.stdout
     kf.chmod(0o644)
@@ -170,11 +165,11 @@ def test_emulate_takes_the_key_from_a_file_or_the_environment(tmp_path):
 
 
 def test_emulate_warns_when_unsigned_and_reachable_from_the_network():
-    r = emulate("--udpin", "--bind-host", "0.0.0.0", "--listen-base-port", free_port(),
+    r = emulate("--udpin", "--bind-host", "0.0.0.0", "--listen-base-port", str(free_port()),
                 "--duration", "0.5")
     assert r.returncode == 0, r.stderr
     assert b"warning: MAVLink signing is off" in r.stderr
-    r = emulate("--udpin", "--listen-base-port", free_port(), "--duration", "0.5")
+    r = emulate("--udpin", "--listen-base-port", str(free_port()), "--duration", "0.5")
     assert r.returncode == 0 and b"signing is off" not in r.stderr
 
 

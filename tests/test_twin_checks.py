@@ -17,7 +17,7 @@ from mavswarm.mission import MissionError, parse_mission
 from mavswarm.twin.link import RX, Link
 from mavswarm.twin.server import TwinOptions, run_mission
 from mavswarm.twin.vehicle_session import TWIN_DECODES
-from tests.test_twin_faults import mission_dict
+from tests.conftest import mission_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import socket
@@ -21,25 +20,10 @@ from mavswarm.twin.link import Link
 from mavswarm.twin.server import TwinOptions, run_mission
 from mavswarm.twin.tlog import read_tlog
 from sim_backend.fleet import Fleet, FleetConfig
+from tests.conftest import free_port, mission_dict, summary
 
 ROOT = Path(__file__).resolve().parents[1]
 KEY_HEX = "00112233445566778899aabbccddeeff00112233445566778899aabbccddeeff"
-
-
-def mission_dict(n: int, **extra) -> dict:
-    data = {
-        "name": "twin-faults", "seed": 2, "rounds": 100, "agents": {"count": n},
-        "metrics": {"stop_at_fraction": False},
-        "flight": {"takeoff_alt_m": 4.0, "altitude_step_m": 1.0, "round_timeout_s": 5.0,
-                   "heartbeat_timeout_s": 1.5, "connect_timeout_s": 5.0},
-        "vehicles": {"emulate": {"speed_factor": 30.0, "lockstep": True}},
-    }
-    data.update(extra)
-    return data
-
-
-def summary(out: Path) -> dict:
-    return json.loads((out / "summary.json").read_text())
 
 
 def data_rows(out: Path) -> int:
@@ -83,12 +67,6 @@ def test_signal_holds_and_lands_flushes_files_and_exits_with_its_code(tmp_path, 
         assert v["end_state"] == "landed"  # confirmed landed and disarmed before exiting
     assert s["result"]["stop_reason"] == f"interrupted ({sig.name})"
     assert len(read_tlog(out / "mission.tlog")) == s["traffic"]["tlog_frames"]
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def external_fleet(n: int, ports: list[int], key: bytes | None = None) -> Fleet:

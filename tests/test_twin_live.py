@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import csv
-import json
-import socket
 import threading
 from pathlib import Path
 
@@ -16,34 +13,17 @@ from mavswarm.mission import load_mission, parse_mission
 from mavswarm.montecarlo import simulate
 from mavswarm.twin.server import TwinOptions, run_mission
 from mavswarm.twin.tlog import read_tlog
+from tests.conftest import free_port, mission_dict, rounds_csv, summary
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = TwinOptions(land_wait_s=90.0)  # outcome-bound: landing from up to 108 m, shared cores
 
 
 def small_mission(n: int = 6, seed: int = 1, rounds: int = 150, **extra) -> object:
-    data = {
-        "name": "twin-test", "seed": seed, "rounds": rounds, "agents": {"count": n},
-        "metrics": {"stop_at_fraction": True},
-        "flight": {"takeoff_alt_m": 4.0, "altitude_step_m": 1.0, "round_timeout_s": 5.0,
-                   "heartbeat_timeout_s": 1.5, "connect_timeout_s": 10.0},
-        "vehicles": {"emulate": {"speed_factor": 30.0, "lockstep": True}},
-    }
-    for key, value in extra.items():
-        if isinstance(value, dict) and isinstance(data.get(key), dict):
-            data[key] = {**data[key], **value}
-        else:
-            data[key] = value
-    return parse_mission(data)
-
-
-def rounds_csv(out: Path) -> list[dict]:
-    with open(out / "rounds.csv") as fh:
-        return list(csv.DictReader(fh))
-
-
-def summary(out: Path) -> dict:
-    return json.loads((out / "summary.json").read_text())
+    extra.setdefault("metrics", {})
+    extra["metrics"] = {"stop_at_fraction": True, **extra["metrics"]}
+    extra["flight"] = {"connect_timeout_s": 10.0, **extra.get("flight", {})}
+    return parse_mission(mission_dict(n, seed=seed, rounds=rounds, **extra))
 
 
 @pytest.mark.timeout(400)  # ~25 s on a quiet machine; the 2 cores are shared
@@ -106,15 +86,9 @@ def test_live_agrees_statistically_with_simulate(tmp_path):
     assert abs(np.mean(live_rounds) - np.mean(sim_rounds)) <= 0.25 * np.mean(sim_rounds)
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.timeout(120)
 def test_gcs_monitor_on_forward_port_sees_every_vehicle_position(tmp_path):
-    port = free_udp_port()
+    port = free_port()
     monitor = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}")
     seen: dict[int, int] = {}
     stop = threading.Event()

@@ -5,7 +5,6 @@ port first, `udpin:...?peer=...`), with the virtual sensor. Free ports, never 14
 from __future__ import annotations
 
 import json
-import socket
 from pathlib import Path
 
 import pytest
@@ -14,19 +13,9 @@ import yaml
 from mavswarm.mission import parse_mission
 from mavswarm.twin.server import TwinOptions, run_mission
 from sim_backend.fleet import Fleet, FleetConfig
+from tests.conftest import free_ports
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def free_ports(k: int) -> list[int]:
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(k)]
-    try:
-        for s in socks:
-            s.bind(("127.0.0.1", 0))
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 @pytest.mark.timeout(120)

@@ -5,13 +5,11 @@ Real pymavlink over real UDP on loopback against the emulator; free ports only.
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import socket
 import threading
 import time
-from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
@@ -22,11 +20,8 @@ from mavswarm.twin.link import Link
 from mavswarm.twin.server import TwinOptions, run_mission
 from sim_backend import px4
 from sim_backend.fleet import Fleet, FleetConfig
-from tests.test_twin_faults import KEY_HEX, free_port, mission_dict
-
-
-def summary(out: Path) -> dict:
-    return json.loads((out / "summary.json").read_text())
+from tests.conftest import free_port, mission_dict, summary
+from tests.test_twin_faults import KEY_HEX
 
 
 @pytest.mark.timeout(180)

@@ -9,7 +9,6 @@ code and the message. Outcomes only, never durations: the machine is shared.
 from __future__ import annotations
 
 import errno
-import json
 import os
 import threading
 import time
@@ -22,11 +21,7 @@ from mavswarm.mission import parse_mission
 from mavswarm.twin.server import TwinOptions, run_mission
 from mavswarm.twin.tlog import read_tlog
 from sim_backend.fleet import Fleet, FleetConfig
-from tests.test_twin_faults import free_port, mission_dict
-
-
-def summary(out: Path) -> dict:
-    return json.loads((out / "summary.json").read_text())
+from tests.conftest import free_port, mission_dict, summary
 
 
 def land_commands_in_tlog(out: Path) -> set[int]:

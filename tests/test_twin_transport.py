@@ -13,6 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mavswarm.twin.fleet_io import FleetIO
 from mavswarm.twin.link import RX, Link, Traffic
 from mavswarm.twin.transport import Endpoint, parse_url
+from tests.conftest import free_port
 
 
 def hb_from(sysid: int) -> bytes:
@@ -58,12 +59,6 @@ async def _collect(io: FleetIO, sends, until) -> None:
             await asyncio.sleep(0.01)
     finally:
         io.close()
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.mark.timeout(30)
