@@ -169,7 +169,7 @@ class EmulateSpec:
     """The embedded emulator fleet (one vehicle per agent, on loopback)."""
 
     speed_factor: float = 20.0
-    lockstep: bool = False
+    lockstep: bool = True  # client-coupled: rounds as fast as the CPU allows
     physics_hz: float = 50.0
     gps_noise_m: float = 0.0
 

@@ -128,8 +128,11 @@ KEYS: dict[str, Doc] = {
                                 "confirmed landed and disarmed", "0 < t <= 3600", (0, 4000)),
     "vehicles.emulate": _d("fly the embedded PX4-like emulator, one vehicle per agent on "
                            "loopback (the default); give either `emulate` or `connect`"),
-    "vehicles.emulate.speed_factor": _d("emulator: simulated seconds per wall second", GT0),
-    "vehicles.emulate.lockstep": _d("emulator: run as fast as the CPU allows",
+    "vehicles.emulate.speed_factor": _d("emulator: simulated seconds per wall second (real-time "
+                                        "mode, lockstep: false)", GT0),
+    "vehicles.emulate.lockstep": _d("emulator: client-coupled lockstep, simulated time jumps "
+                                    "through each round as the physics needs (rounds bounded "
+                                    "by CPU, not flight); false: real time x speed_factor",
                                     "true | false", ("fast",)),
     "vehicles.emulate.physics_hz": _d("emulator: physics steps per simulated second", GT0),
     "vehicles.emulate.gps_noise_m": _d("emulator: GPS position noise sigma", GE0),

@@ -141,7 +141,8 @@ def test_killing_20_percent_mid_mission_still_completes_and_reports_who_when(tmp
     assert "lost" in events and "rejoined" in events
     rows = rounds_csv(tmp_path)
     assert min(int(r["live"]) for r in rows) == 8
-    assert any(int(r["live"]) == 9 for r in rows[30:]) or len(rows) <= 30
+    rejoined = [e["round"] for e in s["vehicles"][killed[1]]["events"] if e["event"] == "rejoined"]
+    assert rejoined and int(rows[-1]["round"]) > rejoined[0] and int(rows[-1]["live"]) == 9
 
 
 @pytest.mark.timeout(60)
@@ -162,9 +163,16 @@ def test_bs_and_d2d_fly_live_with_the_model_count_reported(tmp_path, scheme):
     assert run_mission(m, tmp_path, progress=False, options=FAST) == 0
     rows = rounds_csv(tmp_path)[1:]
     assert len(rows) == 6
+    traj = np.loadtxt(tmp_path / "trajectories.csv", delimiter=",", skiprows=1,
+                      usecols=(0, 1, 3, 4, 7))
     for r in rows:
         assert int(r["decision_tx"]) == int(r["decision_rx"]) == n  # the MAVLink link
         if scheme["kind"] == "bs":
             assert int(r["model_tx"]) == 4 * scheme["k"] * n  # the scheme's radio model
-        else:
-            assert int(r["model_tx"]) % 2 == 0
+        else:  # 2 per inquiry, every present agent of the round before to each within r
+            prev = traj[traj[:, 0] == int(r["round"]) - 1]
+            xy, present = prev[:, 2:4], prev[:, 4] > 0
+            d = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
+            pairs = (d <= scheme["radius_m"]) & present[:, None] & present[None, :]
+            np.fill_diagonal(pairs, False)
+            assert int(r["model_tx"]) == 2 * int(pairs.sum()) > 0
