@@ -263,6 +263,9 @@ class Mission:
             _check(len(self.vehicles.connect) == self.agents.count, "vehicles.connect",
                    len(self.vehicles.connect), f"must list agents.count ({self.agents.count}) "
                    "vehicles")
+            # a mission naming real vehicles is a flight plan: its layers are checked at
+            # load (an emulated or offline mission is checked when it is flown live)
+            self.flight.check_layers(self.agents.count)
 
     def _check_memory(self, runs: int | None = None) -> None:
         why = too_big(self.agents.count, self.runs if runs is None else runs, self.rounds,

@@ -79,6 +79,15 @@ def test_altitude_layers_are_checked_against_max_alt():
     parse_mission({"agents": {"count": 10000}})  # offline runs have no altitudes
 
 
+def test_a_mission_naming_real_vehicles_is_refused_at_load_when_its_layers_are_too_high():
+    urls = [f"udpin:127.0.0.1:{15000 + i}" for i in range(60)]
+    with pytest.raises(MissionError, match=r"flight.max_alt_m: .*only 56 layer\(s\) fit"):
+        parse_mission({"agents": {"count": 60}, "vehicles": {"connect": urls}})
+    m = parse_mission({"agents": {"count": 60}, "vehicles": {"connect": urls},
+                       "flight": {"altitude_layers": 56}})
+    assert m.flight.layer_alt_m(59) == m.flight.layer_alt_m(3)
+
+
 @pytest.mark.timeout(60)
 def test_cli_run_rejects_layers_above_max_alt_and_writes_nothing(tmp_path):
     mfile = tmp_path / "m.yaml"
