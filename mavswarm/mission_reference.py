@@ -116,9 +116,9 @@ KEYS: dict[str, Doc] = {
     "flight.heartbeat_timeout_s": _d("live: a vehicle silent this long is lost", GT0),
     "flight.connect_timeout_s": _d("live: wait for every vehicle's first heartbeat", GT0),
     "flight.max_alt_m": _d("live: ceiling above home; a mission whose top altitude layer "
-                           "exceeds it is refused at load when vehicles.connect names the vehicles, "
-                           "else when it is flown (exit 2, says how many layers fit)", "0 < h <= 10000",
-                           (0, 20000)),
+                           "exceeds it is refused at load when vehicles.connect names the "
+                           "vehicles, else when it is flown (exit 2, says how many layers "
+                           "fit)", "0 < h <= 10000", (0, 20000)),
     "flight.altitude_layers": _d("live: vehicles cycle through this many layers (shared layers "
                                  "need horizontal separation in a real flight); null = one "
                                  "layer per vehicle", "null or 1 .. 1000", (0, 1001)),
