@@ -178,7 +178,7 @@ class Engine:
                 break
             if self.now_s - start >= max_s - 1e-9:
                 break
-            steps = k if t_left <= 1e-9 else max(1, min(k, math.ceil(t_left / self.dt_s - 1e-9)))
+            steps = self._jump_steps(k, t_left, start + max_s - self.now_s)
             self.ticks += steps
             self.now_s = t = self.ticks * self.dt_s
             # offboard vehicles only check their setpoint stream on the loss (wall) clock,
@@ -192,6 +192,27 @@ class Engine:
         self._tick_vehicles(np.flatnonzero(self.wake_s <= t), t, loss_now_s, outbox)
         self._streams(t, wall_now_s, outbox)
         return self._flush(outbox)
+
+    def _jump_steps(self, k: int, t_left: float, room_s: float) -> int:
+        """Physics steps of the next macro step: straight to where every vehicle rests when
+        all fly position targets (the kinematics is exact over any step), else `k`."""
+        a = self.arrays
+        b = a.bodies
+        cm = a.custom_mode
+        timed = (cm == _TIMED_MODES[0]) | (cm == _TIMED_MODES[1]) | (cm == _TIMED_MODES[2])
+        falling = ~b.armed & (b.pos_m[:, 2] - b.ground_m > 1e-6)
+        need = math.ceil(max(t_left, 0.0) / self.dt_s - 1e-9)
+        if (timed | (b.use_vel & b.armed) | falling).any():
+            rest = k
+        else:
+            d = (b.target_m - b.pos_m)[b.armed]
+            h = np.hypot(d[:, 0], d[:, 1]) / b.h_speed_m_s[b.armed]
+            v = np.where(d[:, 2] > 0, d[:, 2] / b.up_speed_m_s[b.armed],
+                         -d[:, 2] / b.down_speed_m_s[b.armed])
+            t_rest = float(np.maximum(h, v).max()) if d.size else 0.0
+            rest = math.ceil(t_rest / self.dt_s - 1e-9)
+        room = max(1, math.floor(room_s / self.dt_s + 1e-9))
+        return max(1, min(room, max(rest, need) if rest > 0 else max(need, 1)))
 
     def keepalive(self, wall_now_s: float, period_s: float = 1.0) -> list:
         """Heartbeats of vehicles silent for `period_s` wall seconds, without advancing time
