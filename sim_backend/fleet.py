@@ -92,6 +92,7 @@ class Fleet:
         self._closed = False
         self._control: socket.socket | None = None
         self.control_rejected = 0
+        self._stall_s = 0.0
 
     # ----- lifecycle -------------------------------------------------------------------------
     def start(self) -> Fleet:
@@ -182,8 +183,8 @@ class Fleet:
 
     # ----- clocks ----------------------------------------------------------------------------
     def _loss_now(self) -> float:
-        if self.cfg.lockstep:
-            return time.monotonic() - self._wall0
+        if self.cfg.lockstep:  # a coupled fleet's own stalls (no CPU) are not the client's
+            return time.monotonic() - self._wall0 - self._stall_s
         return self.engine.now_s / self.cfg.speed_factor
 
     async def _run_realtime(self) -> None:
@@ -210,7 +211,12 @@ class Fleet:
         eng = self.engine
         self._jump(eng.round_until_s())  # publish the initial state once
         emit_s = max(0.05, self.cfg.count / FREE_MSGS_S)
+        last = time.monotonic()
         while not self._stop.is_set():
+            now = time.monotonic()
+            if now - last > 0.5 + emit_s:  # this process got no CPU for a while
+                self._stall_s += now - last
+            last = now
             if eng.busy().any():  # climbing or landing: paced, coalesced
                 self._jump(None, max_s=FREE_SPEED * emit_s)
                 await asyncio.sleep(emit_s)

@@ -38,6 +38,7 @@ from mavswarm.twin.fleet_round import FleetRound, FleetSnapshot, Outgoing
 from mavswarm.twin.link import RX, TX, Traffic
 from mavswarm.twin.results import RunFolder
 
+READVANCE_S = 1.0  # lockstep: a round still missing reports asks the emulator again this often
 Send = Callable[[Outgoing], int]  # sends (vehicle, message) pairs; returns the bytes sent
 Wait = Callable[[Callable[[float], bool], float], Awaitable[bool]]  # until done(now) or timeout
 
@@ -155,7 +156,16 @@ class RoundLoop:
         return await self._collect(self.m.flight.round_timeout_s)
 
     async def _collect(self, timeout_s: float) -> FleetSnapshot:
-        await self.wait(self.fleet.round_done, timeout_s + 1.0)
+        """Wait for the round to end (the fleet round's own deadline ends it); with a lockstep
+        emulator, ask again every `READVANCE_S` while reports are missing (its time stands
+        still otherwise, e.g. after a vehicle fell back to HOLD inside a jump)."""
+        end = self.clock() + timeout_s + 1.0
+        while True:
+            left = end - self.clock()
+            step = min(left, READVANCE_S) if self.on_begin is not None else left
+            if await self.wait(self.fleet.round_done, max(step, 0.0)) or left <= step:
+                break
+            self.on_begin()
         return self.fleet.end_round(self.clock())
 
     # ---- records ------------------------------------------------------------------------
