@@ -27,6 +27,10 @@ from mavswarm.core.rng import BatchRng
 from mavswarm.core.world import initial_positions
 from mavswarm.mission import Mission
 
+# lockstep: heartbeats also go out every 0.75 s of wall time and on every mode change, and the
+# health / landed state are read only at start-up and landing (and asked for when missing)
+LOCKSTEP_RATES_HZ = {0: 0.2, 1: 0.1, 245: 0.1}
+
 
 def start_positions_xy(mission: Mission) -> np.ndarray:
     """(N, 2) mission-frame start positions: run 0's initial positions of `mavswarm simulate`."""
@@ -93,6 +97,8 @@ def start_fleet(mission: Mission, signing_key: bytes | None,
     known = set(DEFAULT_RATES_HZ)
     rates = {mid: hz for mid, hz in streams if mid in known}
     chem_hz = rates.pop(251, 1.0)
+    if em.lockstep:  # coalesced per jump: slow what the rounds do not read (vehicle time)
+        rates.update(LOCKSTEP_RATES_HZ)
     socks = _server_sockets(n)
     ports = [s.getsockname()[1] for s in socks]
     control = LockstepControl() if em.lockstep else None
