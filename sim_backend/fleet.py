@@ -217,14 +217,13 @@ class Fleet:
             if now - last > 0.5 + emit_s:  # this process got no CPU for a while
                 self._stall_s += now - last
             last = now
-            if eng.busy().any():  # climbing or landing: paced, coalesced
-                self._jump(None, max_s=FREE_SPEED * emit_s)
-                await asyncio.sleep(emit_s)
-                continue
+            busy = eng.busy().any()
+            if busy:  # climbing or landing: paced, coalesced, at most 5 s of sim per chunk
+                self._jump(None, max_s=min(FREE_SPEED * emit_s, 5.0))
             eng.can_send = self._sendable()
             for i, gram in eng.keepalive(time.monotonic() - self._wall0, KEEPALIVE_S):
                 self._send(i, gram)
-            await asyncio.sleep(0.005)
+            await asyncio.sleep(emit_s if busy else 0.005)
 
     def _jump(self, until_s: float | None, max_s: float = 5.0) -> float:
         eng = self.engine
