@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import random
 
+import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -86,6 +87,32 @@ def test_command_retry_then_ack_and_rejection_reported():
     assert sent_at == [1.0, 1.6, 2.8]  # resends back off: 0.5 s, then 0.75 s, ...
     assert results[-1] == "TIMEOUT" and q.log[-1].attempts == 3
     assert result_name(4) == "FAILED"
+
+
+def test_retry_timeout_adapts_to_a_slow_link_and_karn_ignores_resent_commands():
+    """A vehicle that answers every command 1.2 s late is not resent to once its ACK round
+    trip is known; the first command (no sample yet) is resent at retry_s, and its ACK (after
+    a resend: ambiguous) does not teach the queue anything."""
+    q = CommandQueue(target_system=1, retry_s=0.5, attempts=6)
+    q.push(400, (1,))
+    sends = [t for t in (0.0, 0.6, 1.2) if q.poll(t)]
+    assert sends == [0.0, 0.6] and q.srtt_s is None
+    q.on_ack(mavlink2.MAVLink_command_ack_message(400, 0), 1.2)
+    assert q.srtt_s is None and q.rto_s == 0.5  # resent command: no RTT sample (Karn)
+    for k in range(4):  # four commands answered 1.2 s after their only send
+        t0 = 10.0 * (k + 1)
+        q.push(511, (33, 1e5))
+        assert len(q.poll(t0)) == 1
+        if k > 0:
+            assert q.poll(t0 + 1.0) == []  # the learned timeout covers the 1.2 s round trip
+        q.on_ack(mavlink2.MAVLink_command_ack_message(511, 0), t0 + 1.2)
+    assert q.srtt_s == pytest.approx(1.2) and 1.2 <= q.rto_s <= 5.0
+    assert q.resends == 1  # only the very first command's resend
+    fast = CommandQueue(target_system=1, retry_s=0.5)
+    fast.push(400, (1,))
+    fast.poll(0.0)
+    fast.on_ack(mavlink2.MAVLink_command_ack_message(400, 0), 0.01)
+    assert fast.rto_s == 0.5  # never below retry_s
 
 
 def test_tlog_is_readable_by_pymavlink(tmp_path):

@@ -1,9 +1,12 @@
 """MAVLink command handshake, sans-I/O: COMMAND_LONG out, COMMAND_ACK in, retries, results.
 
 One command is in flight per vehicle at a time (as MAVSDK does). A missing COMMAND_ACK is
-retried after `retry_s`, then 1.5 times longer each time (up to 4 x), up to `attempts` sends,
-with `confirmation` counting the resends; IN_PROGRESS keeps waiting; any other result ends
-the command and is recorded by name.
+retried after the retry timeout, then 1.5 times longer each time (up to 4 x), up to `attempts`
+sends, with `confirmation` counting the resends; IN_PROGRESS keeps waiting; any other result
+ends the command and is recorded by name. The retry timeout adapts to the link as TCP's does
+(RFC 6298): `retry_s` until an ACK is measured, then srtt + 4 rttvar (never below `retry_s`,
+at most `MAX_RTO_S`), sampled only from commands answered after their first send (Karn), so a
+slow vehicle or a loaded emulator is not flooded with resends it would answer anyway.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 NAN = math.nan
 TIMEOUT = "TIMEOUT"
+MAX_RTO_S = 5.0
 
 
 def result_name(result: int) -> str:
@@ -68,6 +72,22 @@ class CommandQueue:
     queue: deque = field(default_factory=deque)
     log: list[CommandRecord] = field(default_factory=list)
     resends: int = 0
+    srtt_s: float | None = None  # smoothed ACK round trip of this vehicle's link
+    rttvar_s: float = 0.0
+
+    @property
+    def rto_s(self) -> float:
+        """The current retry timeout (before backoff)."""
+        if self.srtt_s is None:
+            return self.retry_s
+        return min(MAX_RTO_S, max(self.retry_s, self.srtt_s + 4.0 * self.rttvar_s))
+
+    def _sample_rtt(self, rtt: float) -> None:
+        if self.srtt_s is None:
+            self.srtt_s, self.rttvar_s = rtt, rtt / 2.0
+        else:
+            self.rttvar_s = 0.75 * self.rttvar_s + 0.25 * abs(self.srtt_s - rtt)
+            self.srtt_s = 0.875 * self.srtt_s + 0.125 * rtt
 
     def push(
         self,
@@ -98,8 +118,8 @@ class CommandQueue:
             if now - cmd.last_sent_s > self.in_progress_timeout_s:
                 self._finish(cmd, TIMEOUT, now)
             return []
-        if now - cmd.last_sent_s < self.retry_s * min(4.0, 1.5 ** max(0, cmd.attempts_sent - 1)):
-            return []  # resends back off: retry_s, x1.5, x2.25, ... up to x4
+        if now - cmd.last_sent_s < self.rto_s * min(4.0, 1.5 ** max(0, cmd.attempts_sent - 1)):
+            return []  # resends back off: rto, x1.5, x2.25, ... up to x4
         if cmd.attempts_sent >= self.attempts:
             self._finish(cmd, TIMEOUT, now)
             return self.poll(now)
@@ -123,6 +143,8 @@ class CommandQueue:
         if not self.queue or self.queue[0].command != msg.command:
             return
         cmd = self.queue[0]
+        if cmd.attempts_sent == 1 and not cmd.in_progress:  # unambiguous: one send, one answer
+            self._sample_rtt(max(0.0, now - cmd.first_sent_s))
         if msg.result == mavlink2.MAV_RESULT_IN_PROGRESS:
             cmd.in_progress = True
             cmd.last_sent_s = now
