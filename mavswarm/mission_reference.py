@@ -86,6 +86,9 @@ KEYS: dict[str, Doc] = {
                               "would exceed this; null = none", "null or >= 0", (-1,)),
     "scheme.channel.loss": _d("probability that one transmission is lost (still spent)",
                               "0 .. 1", (-0.1, 1.5)),
+    "scheme.channel.retries": _d("dt only: tries per leg (uplink report, downlink move) within "
+                                 "a round, each a transmission; a leg is lost if all fail "
+                                 "(p = loss^retries)", "1 .. 16", (0, 17, 2.5)),
     "scheme.params": _d("a plug-in scheme's own parameters (a mapping, validated by the "
                         "scheme; see docs/schemes.md); null for d2d / bs / dt",
                         "null or a mapping"),

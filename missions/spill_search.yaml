@@ -34,7 +34,7 @@ scheme:
   k: 1                  # bs inquiries per agent per round (null = all others)
   budget_per_round: null
   budget_total: null
-  channel: {loss: 0.0, d2d_edge_loss: null}   # per-transmission loss probability
+  channel: {loss: 0.0, d2d_edge_loss: null, retries: 1}   # per-transmission loss; dt tries per leg
   params: null          # a plug-in scheme's own parameters (docs/schemes.md)
 
 metrics:

@@ -28,8 +28,8 @@ class RecordingRng(BatchRng):
 def reference(mission: Mission, log, rounds: int, pair_key: int | None = None):
     """Algorithm 1, one agent at a time, Python floats; draws replayed from `log`.
 
-    Channel loss (all three schemes): a DT uplink/downlink arrives if its draw < 1 - loss
-    (a lost uplink leaves the twin the agent's last report and the agent holds, a lost
+    Channel loss (all three schemes): a DT uplink/downlink arrives if its draw
+    < 1 - loss^retries (a lost uplink leaves the twin the agent's last report and the agent holds, a lost
     downlink means it holds); a BS inquiry if its draw < (1 - loss)^4; a D2D inquiry (i, j)
     if the pair hash of `pair_key` (the run's channel key) < (1 - p(d))^2.
     """
@@ -59,9 +59,9 @@ def reference(mission: Mission, log, rounds: int, pair_key: int | None = None):
         fresh, move = [True] * n, [True] * n
         if cfg.kind == "dt":
             for i in range(n):
-                up = uc is None or uc[i, 0] < 1.0 - ch.loss
+                up = uc is None or uc[i, 0] < 1.0 - ch.loss ** ch.retries
                 fresh[i] = up
-                move[i] = up and (uc is None or uc[i, 1] < 1.0 - ch.loss)
+                move[i] = up and (uc is None or uc[i, 1] < 1.0 - ch.loss ** ch.retries)
                 if up:
                     rep[i], prep[i] = d[i], p[i][:]
         for i in range(n):

@@ -14,13 +14,15 @@ LOSSY = ChannelConfig(loss=0.3)
 CASES = [SchemeConfig("dt"), SchemeConfig("d2d", radius_m=120.0), SchemeConfig("bs", k=3),
          SchemeConfig("bs", k=None),
          SchemeConfig("dt", channel=LOSSY), SchemeConfig("bs", k=2, channel=LOSSY),
+         SchemeConfig("dt", channel=ChannelConfig(loss=0.5, retries=3)),
          SchemeConfig("d2d", radius_m=150.0, channel=LOSSY),
          SchemeConfig("d2d", radius_m=150.0, channel=ChannelConfig(loss=0.1,
                                                                    d2d_edge_loss=0.9))]
 
 
 @pytest.mark.parametrize("scheme", CASES,
-                         ids=lambda s: f"{s.kind}-{s.k}-{s.channel.loss}-{s.channel.d2d_edge_loss}")
+                         ids=lambda s: f"{s.kind}-{s.k}-{s.channel.loss}-{s.channel.d2d_edge_loss}"
+                                         f"-{s.channel.retries}")
 def test_reference_loop_agrees_round_by_round(scheme):
     mission = Mission(rounds=25, agents=AgentsSpec(12), scheme=scheme,
                       sensor=SensorSpec(sigma_m=1.0))

@@ -4,6 +4,12 @@ Each transmission is lost independently with probability `loss`. For D2D the los
 grow with distance: per transmission p(d) = loss + (edge_loss - loss) * (d / r)^2 for a link
 of length d <= r, so `edge_loss` is reached at the edge of the coverage radius r. A lost
 transmission is still spent; a multi-leg inquiry delivers only if all its legs arrive.
+
+Retries (dt only): a leg (a DT uplink report, a DT downlink move) is tried up to `retries`
+times within the round, each try one transmission, and is delivered if any try arrives, so
+P(leg lost) = loss^retries. One uniform u per leg drives all its tries (the draw layout of
+retries = 1): the first n tries fail iff u >= 1 - loss^n, so the leg takes the smallest
+n >= 1 with u < 1 - loss^n tries (at most `retries`) and is lost iff u >= 1 - loss^retries.
 """
 
 from __future__ import annotations
@@ -13,6 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+MAX_RETRIES = 16
+
 
 @dataclass(frozen=True)
 class ChannelConfig:
@@ -20,12 +28,22 @@ class ChannelConfig:
 
     loss: float = 0.0
     d2d_edge_loss: float | None = None
+    retries: int = 1
 
     def __post_init__(self) -> None:
         for name in ("loss", "d2d_edge_loss"):
             value = getattr(self, name)
             if value is not None and not 0.0 <= value <= 1.0:
                 raise ValueError(f"channel.{name} must be within [0, 1], got {value!r}")
+        if isinstance(self.retries, bool) or not (isinstance(self.retries, int | np.integer)
+                                                  and 1 <= self.retries <= MAX_RETRIES):
+            raise ValueError(f"channel.retries must be an integer in [1, {MAX_RETRIES}], "
+                             f"got {self.retries!r}")
+
+    def leg_keeps(self) -> np.ndarray:
+        """(retries,) float64: a leg's first n tries all fail iff its uniform >= keeps[n-1]
+        (keeps[n-1] = 1 - loss^n; keeps[0] is exactly 1 - loss)."""
+        return 1.0 - float(self.loss) ** np.arange(1, int(self.retries) + 1, dtype=np.float64)
 
     @property
     def edge_loss_or_nan(self) -> float:
@@ -48,6 +66,16 @@ class ChannelConfig:
 def delivered(uniform: np.ndarray, leg_loss: np.ndarray | float, legs: int) -> np.ndarray:
     """Which multi-leg transfers arrive, given one U(0,1) draw per transfer."""
     return uniform < (1.0 - np.asarray(leg_loss, dtype=float)) ** legs
+
+
+@njit(cache=True, inline="always")
+def leg_tries(u: float, keeps: np.ndarray) -> int:
+    """Tries a leg with uniform u takes (see the module docstring); it arrived iff
+    u < keeps[-1]."""
+    for n in range(keeps.size - 1):
+        if u < keeps[n]:
+            return n + 1
+    return keeps.size
 
 
 @njit(cache=True, inline="always")

@@ -9,9 +9,10 @@ An inquiry "i asks j" delivers (p_j, d_hat_j) to i only.
   agent (2I per round); the twins share all reports on the edge server, so every twin knows
   the global best of the reports it holds.
 Per-round budget: bs gives each agent K = min(K, floor(cap / 4I)); where not even one each
-fits, floor(cap / 4) randomly chosen agents make one inquiry. dt serves at most floor(cap / 2)
-random agents; unserved dt agents hold position. d2d serves floor(cap / 2) of its inquiries,
-chosen at random, when geometry offers more (up to 400 agents).
+fits, floor(cap / 4) randomly chosen agents make one inquiry. dt serves at most
+floor(cap / (2 * channel.retries)) random agents (retries never exceed the cap); unserved dt
+agents hold position. d2d serves floor(cap / 2) of its inquiries, chosen at random, when
+geometry offers more (up to 400 agents).
 
 The three are `Scheme` classes (`scheme_api`) over compiled kernels (`d2d`, `bs`, `dt`); any
 other registered or "module:Class" scheme plugs in the same way.
@@ -112,12 +113,21 @@ class DigitalTwin(Scheme):
         served = present
         if cfg.budget_per_round is not None:
             served = random_subset(present, rng.random32("budget", present.shape[1:]),
-                                   cfg.budget_per_round // TX_PER_DT_AGENT)
+                                   cfg.budget_per_round // (TX_PER_DT_AGENT *
+                                                            cfg.channel.retries))
         lossy = not cfg.channel.lossless
         u = rng.random32("channel", (present.shape[1], 2)) if lossy else _NO_DRAWS3
         return _exchange(dt_exchange(view.pos_m, view.d_hat_m, view.report_d_m,
                                      view.report_pos_m, served, u, lossy,
-                                     1.0 - cfg.channel.loss))
+                                     cfg.channel.leg_keeps()))
+
+
+def _one_try_only(cfg: SchemeConfig) -> None:
+    """Refuse channel.retries > 1 for a scheme whose inquiry is one draw over several legs."""
+    if cfg.channel.retries != 1:
+        raise ValueError(f"scheme.channel.retries > 1 is supported by scheme.kind dt only "
+                         f"(a {cfg.kind} inquiry is one draw over all its legs), got "
+                         f"{cfg.channel.retries!r}")
 
 
 def bs_inquiries_per_agent(cfg: SchemeConfig, agents: int) -> int:
@@ -131,6 +141,10 @@ def bs_inquiries_per_agent(cfg: SchemeConfig, agents: int) -> int:
 @register_scheme("bs")
 class BaseStation(Scheme):
     """Cellular inquiries through the base station (4 transmissions per inquiry)."""
+
+    def __init__(self, config: SchemeConfig) -> None:
+        _one_try_only(config)
+        super().__init__(config)
 
     def exchange(self, view: RoundView, rng: BatchRng) -> Exchange:
         """K random inquiries per agent (fewer under a per-round budget)."""
@@ -173,6 +187,10 @@ def bs_picks(rng: BatchRng, runs: int, agents: int, k: int) -> np.ndarray:
 @register_scheme("d2d")
 class DeviceToDevice(Scheme):
     """Direct links to every agent within radius_m (2 transmissions per inquiry)."""
+
+    def __init__(self, config: SchemeConfig) -> None:
+        _one_try_only(config)
+        super().__init__(config)
 
     def exchange(self, view: RoundView, rng: BatchRng) -> Exchange:
         """Exact radius neighbourhoods by the compiled cell search."""
