@@ -67,7 +67,8 @@ def worker(case: str, runs: int, rounds: int, warm: bool) -> dict:
     else:
         m = Mission(rounds=rounds, agents=AgentsSpec(agents), scheme=SchemeConfig(**scheme))
         if warm:  # fills the JIT cache for the kernels (and parallel variants) of this size
-            simulate(Mission(rounds=2, agents=AgentsSpec(agents),
+            simulate(Mission(rounds=min(rounds, 70) if agents <= 1000 else 2,
+                             agents=AgentsSpec(agents),
                              scheme=SchemeConfig(**scheme)), runs=runs, seed=99)
         t, c = time.perf_counter(), time.process_time()
         simulate(m, runs=runs, seed=1)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mavswarm.alloc import tune_allocator
+from mavswarm.core import fused
 from mavswarm.core.metrics import first_reach
 from mavswarm.core.observe import observe
 from mavswarm.core.pso import init_swarm
@@ -69,6 +70,7 @@ def simulate(
     on_round: Callable[[int], None] | None = None,
     on_positions: Callable[[int, np.ndarray], None] | None = None,
     keep_trajectories: int = 0,
+    per_round: bool = False,
 ) -> SimResult:
     """Run `runs` Monte-Carlo runs (indices run_offset...) of `mission` with `seed`.
 
@@ -77,6 +79,11 @@ def simulate(
     `budget_stopped` (R,) in the result marks runs the total budget stopped early.
     `keep_trajectories` K: also keep every position of the first K runs (memory
     (T+1) * K * N * 2 float32, independent of the number of runs).
+
+    The built-in schemes without a per-round budget run many rounds per compiled call
+    (`core.fused`; `on_round` is then called in bursts, once per round); `per_round` (or
+    `on_positions`, or a plug-in scheme) makes every round a `swarm_round` call. Both give
+    identical results.
     """
     tune_allocator()
     runs = mission.runs if runs is None else runs
@@ -102,7 +109,12 @@ def simulate(
     last_round = np.full(runs, T, dtype=np.int64)
     if traj is not None:
         traj[0] = pos[:keep]
-    for t in range(1, T + 1):
+    compiled = not per_round and on_positions is None and \
+        fused.supports(mission.scheme.kind, mission.scheme.budget_per_round)
+    if compiled:
+        pos = _fused_rounds(mission, rng, pos, d_hat, state, curves, tx, spent, active,
+                            stopped, last_round, traj, on_round)
+    for t in range(1, T + 1) if not compiled else ():
         if mission.metrics.stop_at_fraction:
             active &= curves["within"][t - 1] < mission.metrics.fraction
         out = swarm_round(state, pos, d_hat, present, mission.scheme, mission.pso, rng, spent,
@@ -126,6 +138,60 @@ def simulate(
     tx_reach = np.where(reach >= 0, cum[np.maximum(reach, 0), np.arange(runs)], -1)
     return SimResult(seed, ids, curves["mean_m"], curves["median_m"], curves["within"], tx,
                      reach, tx_reach, pos, stopped, traj, last_round)
+
+
+def _fused_rounds(mission: Mission, rng: BatchRng, pos: np.ndarray, d_hat: np.ndarray,
+                  state, curves: dict, tx: np.ndarray, spent: np.ndarray, active: np.ndarray,
+                  stopped: np.ndarray, last_round: np.ndarray, traj: np.ndarray | None,
+                  on_round: Callable[[int], None] | None) -> np.ndarray:
+    """All T rounds by `core.fused.run_rounds`, block by block, in place; returns positions."""
+    sch, ch, p = mission.scheme, mission.scheme.channel, mission.pso
+    R, N = d_hat.shape
+    T = mission.rounds
+    kind = fused.KINDS[sch.kind]
+    k, picking, lossy, u_width = 0, False, not ch.lossless, 0
+    if sch.kind == "bs":
+        k = max(N - 1 if sch.k is None else min(sch.k, N - 1), 0)
+        picking, lossy = 0 < k < N - 1, lossy and k > 0
+        u_width = k
+    elif sch.kind == "dt":
+        u_width = 2
+    pso_method = "standard_normal" if p.random == "normal" else "random"
+    pso_cols = 4 if p.random == "uniform2" else 2
+    sigma = mission.sensor.sigma_m
+    per_agent = pso_cols + (sigma != 0) + k * picking + u_width * (lossy and kind != 2)
+    block = fused.block_rounds(R, N, per_agent)
+    chan_keys = rng.pair_keys("channel") if lossy and kind == 2 else np.zeros(R, np.uint64)
+    state_arrays = tuple(np.ascontiguousarray(a, dtype=np.float64) for a in (
+        pos, d_hat, state.vel_m, state.best_d_m, state.best_pos_m, state.nbest_d_m,
+        state.nbest_pos_m, state.report_d_m, state.report_pos_m))
+    dummy4, dummy3 = np.zeros((1, 1, 1, 1), np.float32), np.zeros((1, 1, 1), np.float32)
+    books = (spent, active, stopped, last_round)
+    out_curves = (curves["mean_m"], curves["median_m"], curves["within"], tx)
+    traj_arr = traj if traj is not None else np.zeros((1, 0, N, 2), np.float32)
+    m = mission.metrics
+    world = (float(mission.spill_m[0]), float(mission.spill_m[1]), float(sigma),
+             float(m.arrival_radius_m))
+    scheme = (int(k), bool(picking), float(sch.radius_m), float(ch.loss), ch.edge_loss_or_nan,
+              bool(lossy), ch.leg_keeps(), float((1.0 - ch.loss) ** 4), chan_keys)
+    pso = (float(p.c1), float(p.c2), float(p.inertia), float(p.v_max_m))
+    stop = (bool(m.stop_at_fraction), float(m.fraction),
+            -1 if sch.budget_total is None else int(sch.budget_total))
+    t = 1
+    while t <= T:
+        b = min(block, T - t + 1)
+        draws = (rng.block32("pso", pso_method, (N, pso_cols), b),
+                 rng.block32("sensor", "standard_normal", (N,), b) if sigma != 0 else dummy3,
+                 rng.block32("scheme", "random", (N, k), b) if picking else dummy4,
+                 rng.block32("channel", "random", (N, u_width), b)
+                 if lossy and kind != 2 else dummy4)
+        fused.run_rounds(kind, t, b, T, world, state_arrays, draws, scheme, pso, stop, books,
+                         out_curves, traj_arr)
+        if on_round is not None:
+            for tt in range(t, t + b):
+                on_round(tt)
+        t += b
+    return state_arrays[0]
 
 
 def _noise(rng: BatchRng, sigma: float, agents: int) -> np.ndarray | None:

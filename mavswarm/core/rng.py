@@ -77,6 +77,23 @@ class BatchRng:
         buf[1] += 1
         return out
 
+    def block32(self, stream: str, method: str, shape: tuple[int, ...],
+                rounds: int) -> np.ndarray:
+        """The next `rounds` draws of (stream, method, shape) at once: (runs, rounds, *shape)
+        float32, the very values `rounds` successive `random32`/`normal32` calls return."""
+        shape = tuple(int(s) for s in shape)
+        key = (stream, method, shape)
+        out = np.empty((self.runs, rounds, *shape), dtype=np.float32)
+        buf, n = self._bufs.get(key), 0
+        if buf is not None and buf[1] < buf[0].shape[1]:
+            n = min(rounds, buf[0].shape[1] - buf[1])
+            out[:, :n] = buf[0][:, buf[1]:buf[1] + n]
+            buf[1] += n
+        if n < rounds:
+            for g, row in zip(self.generators(stream, (method, shape)), out, strict=True):
+                getattr(g, method)(dtype=np.float32, out=row[n:])
+        return out
+
     def random(self, stream: str, shape: tuple[int, ...]) -> np.ndarray:
         """Uniform [0, 1) draws shaped (runs, *shape), float64."""
         return self.random32(stream, shape).astype(np.float64)
