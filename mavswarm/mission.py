@@ -252,9 +252,6 @@ class Mission:
         if self.scheme.k is not None:
             _check(self.scheme.k < max(self.agents.count, 2), "scheme.k", self.scheme.k,
                    f"must be < agents.count ({self.agents.count})")
-        if self.scheme.kind == "d2d" and self.scheme.budget_per_round is not None:
-            _check(self.agents.count <= 400, "scheme.budget_per_round",
-                   self.scheme.budget_per_round, "is supported for d2d up to 400 agents")
         self._check_memory()
         if self.gcs_forward is not None:
             _check_url("gcs_forward", self.gcs_forward)

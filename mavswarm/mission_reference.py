@@ -80,8 +80,8 @@ KEYS: dict[str, Doc] = {
     "scheme.k": _d("bs inquiries per agent per round; null = every other agent",
                    "null or 1 .. agents.count - 1", (0, 50)),
     "scheme.budget_per_round": _d("per-round cap on transmissions: bs lowers K, dt serves at "
-                                  "most cap/2 agents, d2d serves cap/2 inquiries (d2d: up to "
-                                  "400 agents); null = none", "null or >= 0", (-1,)),
+                                  "most cap/(2 retries) agents, d2d serves cap/2 inquiries; null "
+                                  "= none", "null or >= 0", (-1,)),
     "scheme.budget_total": _d("total transmissions of a run: it stops when its next round "
                               "would exceed this; null = none", "null or >= 0", (-1,)),
     "scheme.channel.loss": _d("probability that one transmission is lost (still spent)",

@@ -16,8 +16,8 @@ Per agent only the best reading heard and the inquiry count are kept (2 transmis
 inquiry, exact integers). With loss, inquiry (i, j) of round t arrives if
 pair_uniform(channel key, t, i, j) < P(both legs arrive) (see `channel.keep_probability`),
 a pure function of the pair, so the search may skip pairs that could not improve the best.
-A per-round budget (at most DENSE_MAX_AGENTS agents) serves the inquiries with the smallest
-pair_uniform(budget key, t, i, j): a uniformly random subset of the right size.
+A per-round budget serves the inquiries with the smallest pair_uniform(budget key, t, i, j):
+a uniformly random subset of the right size (pairs from a cell grid, any swarm size).
 """
 
 from __future__ import annotations
@@ -31,7 +31,6 @@ from mavswarm.core.par import use_parallel
 from mavswarm.core.rng import pair_uniform
 
 TX_PER_D2D_INQUIRY = 2
-DENSE_MAX_AGENTS = 400
 LEAF_SIZE = 16
 BRUTE_MAX_AGENTS = 128  # below this a plain loop over all pairs beats the tree
 
@@ -261,33 +260,32 @@ def _brute_run(pos, d_hat, agents, radius, loss, edge_loss, lossy, key, t, heard
 @njit(cache=True)
 def _budget_run(pos, d_hat, present, radius, loss, edge_loss, lossy, key, t, cap,
                 budget_key, heard_d, heard_pos):
-    """One run with a per-round budget: every pair within r, at most `cap` of them served."""
-    N = d_hat.size
-    r2 = radius * radius
-    n_pairs = 0
-    for i in range(N):
-        for j in range(N):
-            if i != j and present[i] and present[j]:
-                dx, dy = pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1]
-                if dx * dx + dy * dy <= r2:
-                    n_pairs += 1
-    pi = np.empty(n_pairs, dtype=np.int64)
-    pj = np.empty(n_pairs, dtype=np.int64)
-    keys = np.empty(n_pairs)
-    n = 0
-    for i in range(N):
-        for j in range(N):
-            if i != j and present[i] and present[j]:
-                dx, dy = pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1]
-                if dx * dx + dy * dy <= r2:
-                    pi[n], pj[n] = i, j
-                    keys[n] = pair_uniform(budget_key, t, i, j)
-                    n += 1
-    served = np.arange(n_pairs)
-    if n_pairs > cap:
+    """One run with a per-round budget: of the P inquiries within r, the `cap` with the
+    smallest budget keys are served (all if P <= cap), in key order (all: receiver, then
+    source order). Pairs come from a cell grid (cell >= r), so time is O(N + P) and memory
+    O(N + cap): only pairs with a key below a threshold tau are kept, tau raised until at
+    least cap of them are."""
+    ag, start, items, nx, ny = _grid(pos, present, radius)
+    n_all = _grid_pairs(pos, ag, start, items, nx, ny, radius, budget_key, t, 2.0,
+                        np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0))
+    if n_all <= cap:
+        tau, n = 2.0, n_all
+    else:
+        tau = min(1.0, 1.1 * cap / n_all + 8.0 / np.sqrt(n_all) + 1e-12)
+        while True:
+            n = _grid_pairs(pos, ag, start, items, nx, ny, radius, budget_key, t, tau,
+                            np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0))
+            if n >= cap or tau >= 1.0:
+                break
+            tau = min(1.0, 2.0 * tau)
+    pi, pj, keys = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n)
+    _grid_pairs(pos, ag, start, items, nx, ny, radius, budget_key, t, tau, pi, pj, keys)
+    if n_all > cap:
         served = np.argsort(keys, kind="mergesort")[:cap]
-    for n in served:
-        i, j = pi[n], pj[n]
+    else:  # everyone is served: receiver order, then source order (as a pair loop would)
+        served = np.argsort(pi * d_hat.size + pj, kind="mergesort")
+    for s in served:
+        i, j = pi[s], pj[s]
         if lossy:
             dx, dy = pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1]
             if not pair_uniform(key, t, i, j) < keep_probability(loss, edge_loss,
@@ -297,3 +295,71 @@ def _budget_run(pos, d_hat, present, radius, loss, edge_loss, lossy, key, t, cap
             heard_d[i] = d_hat[j]
             heard_pos[i, 0], heard_pos[i, 1] = pos[j, 0], pos[j, 1]
     return served.size
+
+
+@njit(cache=True)
+def _grid(pos, present, radius):
+    """The present agents with finite positions in a cell grid of cells >= radius (at most
+    ~4 cells per agent): agents `ag`, cell c's agents items[start[c]:start[c + 1]]."""
+    N = present.size
+    ag = np.empty(N, np.int64)
+    m = 0
+    x0 = y0 = np.inf
+    x1 = y1 = -np.inf
+    for i in range(N):
+        if present[i] and np.isfinite(pos[i, 0]) and np.isfinite(pos[i, 1]):
+            ag[m] = i
+            m += 1
+            x0, x1 = min(x0, pos[i, 0]), max(x1, pos[i, 0])
+            y0, y1 = min(y0, pos[i, 1]), max(y1, pos[i, 1])
+    ag = ag[:m]
+    if m == 0:
+        x0 = x1 = y0 = y1 = 0.0
+    side = max(x1 - x0, y1 - y0, radius)
+    cell = max(radius, side / max(2.0 * np.sqrt(m), 1.0)) * (1.0 + 1e-9)
+    nx, ny = int((x1 - x0) / cell) + 1, int((y1 - y0) / cell) + 1
+    cid = np.empty(m, np.int64)
+    start = np.zeros(nx * ny + 1, np.int64)
+    for k in range(m):
+        i = ag[k]
+        c = min(int((pos[i, 0] - x0) / cell), nx - 1) * ny + min(int((pos[i, 1] - y0) / cell),
+                                                                ny - 1)
+        cid[k] = c
+        start[c + 1] += 1
+    for c in range(nx * ny):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    items = np.empty(m, np.int64)
+    for k in range(m):
+        items[fill[cid[k]]] = ag[k]
+        fill[cid[k]] += 1
+    return ag, start, items, nx, ny
+
+
+@njit(cache=True)
+def _grid_pairs(pos, ag, start, items, nx, ny, radius, budget_key, t, tau, pi, pj, keys):
+    """Count the ordered pairs (i, j), i != j within radius whose budget key < tau; fill
+    pi/pj/keys with them unless those are empty. Returns the count."""
+    r2 = radius * radius
+    store = pi.size > 0
+    n = 0
+    for cx in range(nx):
+        for cy in range(ny):
+            a0, a1 = start[cx * ny + cy], start[cx * ny + cy + 1]
+            for ox in range(max(cx - 1, 0), min(cx + 2, nx)):
+                for oy in range(max(cy - 1, 0), min(cy + 2, ny)):
+                    b0, b1 = start[ox * ny + oy], start[ox * ny + oy + 1]
+                    for a in range(a0, a1):
+                        i = items[a]
+                        x, y = pos[i, 0], pos[i, 1]
+                        for b in range(b0, b1):
+                            j = items[b]
+                            dx, dy = pos[j, 0] - x, pos[j, 1] - y
+                            if j == i or dx * dx + dy * dy > r2:
+                                continue
+                            u = pair_uniform(budget_key, t, i, j) if tau <= 1.0 else 0.0
+                            if u < tau:
+                                if store:
+                                    pi[n], pj[n], keys[n] = i, j, u
+                                n += 1
+    return n

@@ -12,7 +12,7 @@ Per-round budget: bs gives each agent K = min(K, floor(cap / 4I)); where not eve
 fits, floor(cap / 4) randomly chosen agents make one inquiry. dt serves at most
 floor(cap / (2 * channel.retries)) random agents (retries never exceed the cap); unserved dt
 agents hold position. d2d serves floor(cap / 2) of its inquiries, chosen at random, when
-geometry offers more (up to 400 agents).
+geometry offers more.
 
 The three are `Scheme` classes (`scheme_api`) over compiled kernels (`d2d`, `bs`, `dt`); any
 other registered or "module:Class" scheme plugs in the same way.
@@ -26,7 +26,7 @@ import numpy as np
 
 from mavswarm.core.bs import TX_PER_BS_INQUIRY, bs_exchange
 from mavswarm.core.channel import ChannelConfig
-from mavswarm.core.d2d import DENSE_MAX_AGENTS, TX_PER_D2D_INQUIRY, d2d_exchange
+from mavswarm.core.d2d import TX_PER_D2D_INQUIRY, d2d_exchange
 from mavswarm.core.dt import TX_PER_DT_AGENT, dt_exchange
 from mavswarm.core.rng import BatchRng
 from mavswarm.core.sampling import floyd_sample, random_subset
@@ -198,9 +198,6 @@ class DeviceToDevice(Scheme):
         R, N = present.shape
         cap = -1 if cfg.budget_per_round is None else cfg.budget_per_round // \
             TX_PER_D2D_INQUIRY
-        if cap >= 0 and N > DENSE_MAX_AGENTS:
-            raise ValueError(f"a d2d per-round budget supports at most {DENSE_MAX_AGENTS} "
-                             "agents")
         lossy = not cfg.channel.lossless
         chan = rng.pair_keys("channel") if lossy else np.zeros(R, np.uint64)
         budget = rng.pair_keys("budget") if cap >= 0 else np.zeros(R, np.uint64)
