@@ -239,19 +239,25 @@ def _brute_run(pos, d_hat, agents, radius, loss, edge_loss, lossy, key, t, heard
         xs[k], ys[k] = pos[agents[k], 0], pos[agents[k], 1]
     r2 = radius * radius
     inquiries = 0
-    for q in range(m):
+    found = np.full(m, -1, dtype=np.int64)
+    for q in range(m):  # each unordered pair once (d2 is symmetric bit for bit)
         x, y = xs[q], ys[q]
-        found = -1
-        for k in range(m):  # ascending in reading: the first delivered is the best
+        mine = found[q]  # set by an earlier (better) agent already, or still -1
+        for k in range(q + 1, m):  # ascending in reading: the first delivered is the best
             dx, dy = xs[k] - x, ys[k] - y
             d2 = dx * dx + dy * dy
-            if k != q and d2 <= r2:
-                inquiries += 1
-                if found < 0 and (not lossy or pair_uniform(key, t, agents[q], agents[k])
-                                  < keep_probability(loss, edge_loss, d2, radius, 2)):
-                    found = k
-        if found >= 0:
-            me, j = agents[q], agents[found]
+            if d2 <= r2:
+                inquiries += 2
+                if found[k] < 0 and (not lossy or pair_uniform(key, t, agents[k], agents[q])
+                                     < keep_probability(loss, edge_loss, d2, radius, 2)):
+                    found[k] = q
+                if mine < 0 and (not lossy or pair_uniform(key, t, agents[q], agents[k])
+                                 < keep_probability(loss, edge_loss, d2, radius, 2)):
+                    mine = k
+        found[q] = mine
+    for q in range(m):
+        if found[q] >= 0:
+            me, j = agents[q], agents[found[q]]
             heard_d[me] = d_hat[j]
             heard_pos[me, 0], heard_pos[me, 1] = pos[j, 0], pos[j, 1]
     return inquiries
