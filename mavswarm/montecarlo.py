@@ -19,9 +19,12 @@ from mavswarm.core.metrics import first_reach
 from mavswarm.core.observe import observe
 from mavswarm.core.pso import init_swarm
 from mavswarm.core.rng import BatchRng
+from mavswarm.core.schemes import BaseStation, DeviceToDevice, DigitalTwin, make_scheme
 from mavswarm.core.step import swarm_round
 from mavswarm.core.world import initial_positions
 from mavswarm.mission import Mission
+
+_BUILT_IN = {"dt": DigitalTwin, "bs": BaseStation, "d2d": DeviceToDevice}  # what fused runs
 
 
 @dataclass(frozen=True)
@@ -110,7 +113,8 @@ def simulate(
     if traj is not None:
         traj[0] = pos[:keep]
     compiled = not per_round and on_positions is None and \
-        fused.supports(mission.scheme.kind, mission.scheme.budget_per_round)
+        fused.supports(mission.scheme.kind, mission.scheme.budget_per_round) and \
+        type(make_scheme(mission.scheme)) is _BUILT_IN.get(mission.scheme.kind)
     if compiled:
         pos = _fused_rounds(mission, rng, pos, d_hat, state, curves, tx, spent, active,
                             stopped, last_round, traj, on_round)

@@ -50,3 +50,23 @@ def test_compiled_loop_equals_one_round_per_call(name):
         assert b.budget_stopped.all() and (b.last_round < 70).all()
     if name == "bs-stop":
         assert (b.last_round < 70).any() and (b.tx[b.last_round.max() + 1:] == 0).all()
+
+
+def test_a_scheme_registered_over_a_built_in_name_is_the_one_that_runs():
+    from mavswarm.core import scheme_api
+    from mavswarm.core.schemes import DigitalTwin, Exchange
+
+    class CostlyTwin(DigitalTwin):
+        def exchange(self, view, rng):
+            ex = super().exchange(view, rng)
+            return Exchange(ex.heard_d_m, ex.heard_pos_m, ex.fresh, ex.move, 3 * ex.tx)
+
+    saved = dict(scheme_api._REGISTRY)
+    try:
+        scheme_api.register_scheme("dt")(CostlyTwin)
+        res = simulate(Mission(rounds=5, agents=AgentsSpec(10), scheme=SchemeConfig("dt")),
+                       runs=2, seed=1)
+    finally:
+        scheme_api._REGISTRY.clear()
+        scheme_api._REGISTRY.update(saved)
+    assert (res.tx[1:] == 3 * 2 * 10).all()
