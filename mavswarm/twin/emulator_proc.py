@@ -2,7 +2,8 @@
 
 `ProcessFleet(cfg)` starts `python -m mavswarm.twin.emulator_proc`, hands it the
 `FleetConfig` (pickled over stdin) and proxies the fleet API (`endpoint`, `kill`, `revive`,
-`cut_link`, `drop_fraction`, `fail_sensor`, `counters`, `state`, `sim_time_s`, `stop`) over
+`cut_link`, `drop_fraction`, `fail_sensor`, `counters`, `state`, `sim_time_s`,
+`advance_round`, `stop`) over
 the child's stdin/stdout. The child ignores SIGINT/SIGTERM (a Ctrl-C reaches the whole process
 group, and the server still has to land the vehicles) and exits when told to or when its
 stdin closes (the server died).
@@ -47,6 +48,7 @@ class ProcessFleet:
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
         self._lock = threading.Lock()
         self._endpoints: list[tuple[str, int]] = []
+        self._control: tuple[str, int] | None = None
 
     def start(self) -> ProcessFleet:
         """Send the config, wait until every vehicle socket is bound."""
@@ -55,7 +57,7 @@ class ProcessFleet:
         if status != "ok":
             self.stop()
             raise RuntimeError(f"emulator process failed to start: {payload}")
-        self._endpoints = payload
+        self._endpoints, self._control = payload
         return self
 
     def _call(self, name: str, *args):
@@ -84,6 +86,19 @@ class ProcessFleet:
 
     def fail_sensor(self, i: int, failed: bool = True) -> None:
         self._call("fail_sensor", i, failed)
+
+    def control_endpoint(self) -> tuple[str, int] | None:
+        """Where the coupled fleet takes ADVANCE requests."""
+        return self._control
+
+    def advance_round(self) -> float:
+        """Coupled lockstep: one round's jump of simulated time (see `Fleet.advance_round`)."""
+        return self._call("advance_round")
+
+    @property
+    def coupled(self) -> bool:
+        """True for the client-coupled lockstep."""
+        return self.cfg.coupled
 
     def counters(self, i: int) -> dict:
         return self._call("counters", i)
@@ -146,7 +161,8 @@ def main() -> None:
         _send(fout, ("error", repr(exc)))
         return
     try:
-        _send(fout, ("ok", [fleet.endpoint(i) for i in range(cfg.count)]))
+        _send(fout, ("ok", ([fleet.endpoint(i) for i in range(cfg.count)],
+                            fleet.control_endpoint())))
         _serve(fleet, fin, fout)
     finally:
         fleet.stop()
