@@ -166,14 +166,21 @@ class FlightSpec:
 
 @dataclass(frozen=True)
 class EmulateSpec:
-    """The embedded emulator fleet (one vehicle per agent, on loopback)."""
+    """The embedded emulator fleet (one vehicle per agent, on loopback); `autopilot`: the
+    personality the vehicles speak (px4, or ardupilot: ArduCopter, ready to arm
+    `ready_delay_s` simulated seconds after boot)."""
 
     speed_factor: float = 20.0
     lockstep: bool = False
     physics_hz: float = 50.0
     gps_noise_m: float = 0.0
+    autopilot: str = "px4"
+    ready_delay_s: float = 2.0
 
     def __post_init__(self) -> None:
+        _check(self.autopilot in ("px4", "ardupilot"), "vehicles.emulate.autopilot",
+               self.autopilot, "must be 'px4' or 'ardupilot'")
+        within("vehicles.emulate.ready_delay_s", self.ready_delay_s, 0, 3600)
         within("vehicles.emulate.speed_factor", self.speed_factor, 0, 1000, lo_open=True)
         within("vehicles.emulate.physics_hz", self.physics_hz, 0, 1000, lo_open=True)
         within("vehicles.emulate.gps_noise_m", self.gps_noise_m, 0, 1000)

@@ -133,6 +133,13 @@ KEYS: dict[str, Doc] = {
                                     "true | false", ("fast",)),
     "vehicles.emulate.physics_hz": _d("emulator: physics steps per simulated second", GT0),
     "vehicles.emulate.gps_noise_m": _d("emulator: GPS position noise sigma", GE0),
+    "vehicles.emulate.autopilot": _d("emulator: the autopilot the vehicles behave as: `px4` "
+                                     "or `ardupilot` (ArduCopter's identity, modes, GUIDED, "
+                                     "no stream until asked)", "px4 | ardupilot",
+                                     ("inav",)),
+    "vehicles.emulate.ready_delay_s": _d("emulator, ardupilot: simulated seconds from boot "
+                                         "until ready to arm (ArduCopter SITL: ~41 s)",
+                                         ("0 .. 3600", (-1, 3601))),
     "vehicles.connect": _d("real autopilots instead of the emulator: one entry per agent, a URL "
                            "string or {url, sysid}", "list of agents.count entries"),
     "vehicles.connect[].url": _d("pymavlink-style link URL: udpin:, udpout:, tcp:, or a serial "

@@ -58,7 +58,8 @@ flight:                  # live flights only
   land_timeout_s: 120.0  # landing is retried until every vehicle is confirmed down, this long
 
 vehicles:
-  emulate: {speed_factor: 20.0, lockstep: false, physics_hz: 50.0, gps_noise_m: 0.0}
+  emulate: {speed_factor: 20.0, lockstep: false, physics_hz: 50.0, gps_noise_m: 0.0,
+            autopilot: px4, ready_delay_s: 2.0}   # autopilot: px4 | ardupilot
   # connect: ["udpin:127.0.0.1:14540", ...]   # real autopilots instead (see missions/px4_sitl.yaml)
 
 gcs_forward: null        # e.g. "udpout:127.0.0.1:14550" to watch the swarm in QGroundControl

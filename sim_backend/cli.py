@@ -7,6 +7,11 @@ P = --base-port, default 14540); `--listen-base-port L` moves the listen ports t
 above 40 vehicles), `--udpin` makes every vehicle answer whoever talks to it instead of sending
 to P + i, and `--gcs-port G` makes every vehicle send to G (PX4's GCS link: G = 14550 is where
 QGroundControl listens). Faults through the control socket, see `sim_backend.control`.
+
+`--autopilot ardupilot` makes the vehicles ArduCopter (`sim_backend.ardupilot`): each serves
+MAVLink on TCP 127.0.0.1:(T + 10 i) as ArduPilot SITL does (T = --tcp-base-port, default
+5760), its UDP port answers whoever talks to it (no unsolicited UDP unless --gcs-port), and it
+is ready to arm --ready-delay simulated seconds after start.
 """
 
 from __future__ import annotations
@@ -183,12 +188,21 @@ def add_emulate_arguments(parser: argparse.ArgumentParser) -> None:
     g("--stream-rate", type=_stream_rate, action="append", default=[], metavar="NAME=HZ",
       help="default rate of a stream, e.g. VFR_HUD=4 or ATTITUDE=0 (repeatable; default: "
       "PX4's rates)")
+    g("--autopilot", choices=("px4", "ardupilot"), default="px4",
+      help="personality: px4 (default) or ardupilot (ArduCopter: modes, GUIDED, TCP per "
+           "vehicle, no stream until asked)")
+    g("--ready-delay", type=_nonneg(3600), default=2.0,
+      help="ardupilot: simulated seconds from start until ready to arm (default 2; real "
+           "ArduCopter SITL: ~41)")
+    g("--tcp-base-port", type=_port, default=None,
+      help="vehicle i serves MAVLink on TCP T + 10 i (default 5760 with --autopilot "
+           "ardupilot, none with px4)")
     g("--duration", type=_positive(float, 1e7), default=None,
       help="stop after this many wall seconds (default: run until SIGINT/SIGTERM)")
 
 
 def _send_ports(args: argparse.Namespace) -> list[int | None] | None:
-    if args.udpin:
+    if args.udpin or (args.autopilot == "ardupilot" and args.gcs_port is None):
         return [None] * args.count
     return None if args.gcs_port is None else [args.gcs_port] * args.count
 
@@ -206,7 +220,22 @@ def config_from_args(args: argparse.Namespace) -> FleetConfig:
         sigma_m=args.sigma, sensor_rate_hz=args.sensor_rate, gps_noise_m=args.gps_noise,
         seed=args.seed, signing_key=args.signing_key.secret if args.signing_key else None,
         datalink_loss_action=args.datalink_loss_action,
-        stream_rates_hz=dict(args.stream_rate) or None)
+        stream_rates_hz=dict(args.stream_rate) or None,
+        autopilot=args.autopilot, ready_delay_s=args.ready_delay,
+        tcp_ports=_tcp_ports(args))
+
+
+def _tcp_ports(args: argparse.Namespace) -> list[int] | None:
+    base = args.tcp_base_port
+    if base is None and args.autopilot == "ardupilot":
+        base = 5760
+    if base is None:
+        return None
+    ports = [base + 10 * i for i in range(args.count)]
+    if ports[-1] > 65535:
+        raise ValueError(f"FleetConfig.tcp_ports={base}: {args.count} vehicles 10 ports apart "
+                         "exceed 65535")
+    return ports
 
 
 _FLAGS = {
@@ -214,7 +243,8 @@ _FLAGS = {
     "send_ports": "--count/--base-port/--listen-base-port", "listen_ports": "--listen-base-port",
     "origin": "--origin", "speed_factor": "--speed-factor", "sigma_m": "--sigma",
     "sensor_rate_hz": "--sensor-rate", "gps_noise_m": "--gps-noise", "spacing_m": "--spacing",
-    "stream_rates_hz": "--stream-rate",
+    "stream_rates_hz": "--stream-rate", "tcp_ports": "--tcp-base-port",
+    "ready_delay_s": "--ready-delay",
 }
 
 
@@ -282,15 +312,19 @@ def _announce(fleet: Fleet, control: ControlServer | None) -> None:
     n = fleet.cfg.count
     first = fleet.endpoint(0)
     dest = fleet.send_port(0)
-    print(f"emulate: {n} vehicle(s); vehicle 0 sysid {fleet.cfg.sysid_list()[0]} listens on "
-          f"{first[0]}:{first[1]}, sends to {dest if dest is not None else 'last sender'}"
+    tcp = fleet.tcp_endpoint(0)
+    kind = " ArduCopter" if fleet.cfg.autopilot == "ardupilot" else ""
+    print(f"emulate: {n}{kind} vehicle(s); vehicle 0 sysid "
+          f"{fleet.cfg.sysid_list()[0]} listens on {first[0]}:{first[1]}, sends to "
+          f"{dest if dest is not None else 'last sender'}"
+          + (f", tcp {tcp[0]}:{tcp[1]} (+10 per vehicle)" if tcp else "")
           + (f"; control on udp 127.0.0.1:{control.port}" if control else ""), flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `python -m sim_backend`."""
     parser = argparse.ArgumentParser(prog="python -m sim_backend",
-                                     description="PX4-compatible kinematic MAVLink fleet",
+                                     description="PX4- or ArduCopter-like kinematic MAVLink fleet",
                                      epilog=EPILOG,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_emulate_arguments(parser)

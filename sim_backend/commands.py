@@ -65,7 +65,7 @@ def enter(v: Vehicle, mode: tuple[int, int]) -> None:
         v.set_target(np.array([*b.pos_m[i, :2], b.ground_m[i] - 1.0]))
     elif mode == px4.RTL:
         v.set_mode(px4.RTL, 0)
-        up = max(b.pos_m[i, 2], b.ground_m[i] + v.params["RTL_RETURN_ALT"])
+        up = max(b.pos_m[i, 2], b.ground_m[i] + v.rtl_alt_m())
         v.set_target(np.array([*b.pos_m[i, :2], up]))
     else:
         v.set_mode(mode)
@@ -237,8 +237,12 @@ def handle(v: Vehicle, msg: Msg, now_s: float, loss: float) -> list[Msg]:
         return [ack(v, msg, result), *extra]
     if cmd == 192:
         return [ack(v, msg, _reposition(v, msg, p, now_s, loss, frame))]
-    handler = HANDLERS.get(cmd)
+    handler = v.command_handlers.get(cmd)
     if handler is None:
         v.counts["unsupported_command"] += 1
         return [ack(v, msg, px4.RESULT_UNSUPPORTED)]
-    return [ack(v, msg, handler(v, msg, p, now_s, loss))]
+    out = [ack(v, msg, handler(v, msg, p, now_s, loss))]
+    if v.pending_text:  # e.g. ArduPilot's "PreArm: ..." after a refused arm
+        out.append(v.statustext(v.pending_text, severity=2))
+        v.pending_text = ""
+    return out

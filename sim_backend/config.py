@@ -6,6 +6,11 @@ on (listen_base_port + i), listen_base_port defaulting to base_port + 40; socket
 `listen_ports` (0 = OS-chosen) and `send_ports` (None entry = udpin: answer whoever last sent
 a valid MAVLink message) override the layout. `peer_only`: vehicle i accepts datagrams only
 from host:send_ports[i] and never sends anywhere else (the twin server's embedded fleet).
+`autopilot`: the personality, "px4" (default) or "ardupilot" (ArduCopter: its identity,
+modes and parameters, no stream but HEARTBEAT until asked, ready to arm `ready_delay_s` sim
+seconds after boot; `sim_backend.ardupilot`). `tcp_ports`: vehicle i also serves MAVLink on
+TCP 127.0.0.1-side `bind_host`:tcp_ports[i] (0 = OS-chosen), one client at a time, as
+ArduPilot SITL's SERIAL0 on 5760 + 10 i.
 Homes are north/east metres from `origin`:
 explicit `homes_ne_m`, or `layout` "grid" (rows of ceil(sqrt(N)) vehicles `spacing_m` apart,
 starting at the origin and growing north and east) or "random" (uniform in
@@ -68,6 +73,9 @@ class FleetConfig:
     stream_rates_hz: dict | None = None
     datalink_loss_action: int = 0  # NAV_DLL_ACT default: 0 off (PX4 SITL), 1 hold, 2 RTL, 3 land
     peer_only: bool = False  # vehicle i talks only to host:send_ports[i] (an embedded fleet)
+    autopilot: str = "px4"  # personality: "px4" | "ardupilot"
+    ready_delay_s: float = 2.0  # ardupilot: sim seconds from boot until ready to arm
+    tcp_ports: list[int] | None = None  # vehicle i also serves MAVLink on this TCP port
 
     def __post_init__(self) -> None:
         if not isinstance(self.count, int) or self.count < 1:
@@ -95,6 +103,19 @@ class FleetConfig:
                 not isinstance(self.signing_key, bytes) or len(self.signing_key) != 32):
             _fail("signing_key", f"<{type(self.signing_key).__name__} not shown>",
                   "must be 32 bytes")
+        if self.autopilot not in ("px4", "ardupilot"):
+            _fail("autopilot", self.autopilot, "must be 'px4' or 'ardupilot'")
+        v = self.ready_delay_s
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= 3600):
+            _fail("ready_delay_s", v, "must be a number in [0, 3600]")
+        if self.tcp_ports is not None:
+            if len(self.tcp_ports) != self.count:
+                _fail("tcp_ports", self.tcp_ports, f"needs {self.count} entries (count)")
+            for p in self.tcp_ports:
+                _check_port("tcp_ports", p, allow_zero=True)
+            fixed = [p for p in self.tcp_ports if p]
+            if len(set(fixed)) != len(fixed):
+                _fail("tcp_ports", fixed, "must be distinct")
         if self.datalink_loss_action not in (0, 1, 2, 3):
             _fail("datalink_loss_action", self.datalink_loss_action, "must be 0, 1, 2 or 3")
         self._check_lists()
@@ -169,6 +190,8 @@ class FleetConfig:
         """Default stream rate (Hz) per message id after `stream_rates_hz` overrides."""
         rates = dict(DEFAULT_RATES_HZ)
         rates[251] = float(self.sensor_rate_hz)
+        if self.autopilot == "ardupilot":  # nothing but HEARTBEAT until a client asks
+            rates = {mid: (1.0 if mid == 0 else 0.0) for mid in rates}
         for key, hz in (self.stream_rates_hz or {}).items():
             mid = STREAM_NAMES.get(key, key) if isinstance(key, str) else key
             if mid not in rates:

@@ -67,10 +67,25 @@ class Engine:
     def __init__(self, cfg: FleetConfig) -> None:
         self.cfg = cfg
         self.arrays = a = build_arrays(cfg)
-        params = {"MPC_XY_CRUISE": float(cfg.cruise_speed_m_s),
-                  "NAV_DLL_ACT": float(cfg.datalink_loss_action)}
-        self.vehicles = [Vehicle(i, a, params) for i in range(a.n)]
+        if cfg.autopilot == "ardupilot":
+            from sim_backend.ardupilot import (
+                CAPABILITIES,
+                FLIGHT_SW_VERSION,
+                TABLE,
+                ArduCopterVehicle,
+            )
+
+            a.autopilot_id, a.capabilities, a.sw_version = (
+                TABLE.mav_autopilot, CAPABILITIES, FLIGHT_SW_VERSION)
+            params = {"WPNAV_SPEED": min(2000.0, 100.0 * float(cfg.cruise_speed_m_s))}
+            self.vehicles = [ArduCopterVehicle(i, a, params, cfg.ready_delay_s)
+                             for i in range(a.n)]
+        else:
+            params = {"MPC_XY_CRUISE": float(cfg.cruise_speed_m_s),
+                      "NAV_DLL_ACT": float(cfg.datalink_loss_action)}
+            self.vehicles = [Vehicle(i, a, params) for i in range(a.n)]
         self.links = [Link(int(s), 1, cfg.signing_key) for s in a.sysid]
+        self.stream_links: dict[int, Link] = {}  # TCP clients' codecs (no datagram resets)
         self.encoders = {mid: BatchEncoder(cls) for mid, (cls, _) in streams.STREAMS.items()}
         self.seq = np.zeros(a.n, dtype=np.int64)
         self.wake_s = np.zeros(a.n)
@@ -84,9 +99,18 @@ class Engine:
         self.signed = cfg.signing_key is not None
 
     # ----- input -----------------------------------------------------------------------------
-    def receive(self, i: int, data: bytes, loss_now_s: float | None = None) -> tuple[list, int]:
-        """(reply datagrams, number of valid messages) for one datagram to vehicle i."""
-        msgs = self.links[i].parse(data)
+    def receive(self, i: int, data: bytes, loss_now_s: float | None = None,
+                stream: bool = False) -> tuple[list, int]:
+        """(reply datagrams, number of valid messages) for one datagram to vehicle i; with
+        `stream`, bytes of vehicle i's TCP client (frames may span calls)."""
+        if stream:
+            link = self.stream_links.get(i)
+            if link is None:
+                link = self.stream_links[i] = Link(int(self.arrays.sysid[i]), 1,
+                                                   self.cfg.signing_key, stream=True)
+            msgs = link.parse(data)
+        else:
+            msgs = self.links[i].parse(data)
         frames: list[bytes] = []
         v = self.vehicles[i]
         for m in msgs:

@@ -23,6 +23,10 @@ simulated) until `revive(i)`; `cut_link(i, s)` silences it for s simulated secon
 `drop_fraction(i, p)` drops each datagram in either direction with probability p;
 `fail_sensor(i)` stops its CHEM readings. Dropped traffic is counted (`rx_dropped_fault`,
 `tx_dropped_fault`).
+
+TCP (`tcp_ports`, as ArduPilot SITL's SERIAL0): vehicle i also listens on a TCP port and
+serves one client at a time (a second one is closed at once, counted `tcp_extra_client`);
+everything the vehicle sends goes to its UDP destination, if any, and to the TCP client.
 """
 
 from __future__ import annotations
@@ -39,7 +43,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from sim_backend import px4
 from sim_backend.config import FleetConfig
 from sim_backend.engine import Engine
 from sim_backend.geo import neu_to_geodetic
@@ -47,6 +50,7 @@ from sim_backend.geo import neu_to_geodetic
 __all__ = ["Fleet", "FleetConfig"]
 _RX_BURST = 256
 _MIN_SLEEP_S = 0.001
+_TCP_QUEUE_MAX = 1 << 20  # bytes queued for a slow TCP client before frames are dropped
 
 
 class Fleet:
@@ -75,6 +79,10 @@ class Fleet:
         self._error: BaseException | None = None
         self._wall0 = 0.0
         self._closed = False
+        self._tcp_listen: dict[int, socket.socket] = {}
+        self._tcp_client: dict[int, socket.socket] = {}
+        self._tcp_out: dict[int, bytearray] = {}
+        self._tcp_endpoints: dict[int, tuple[str, int]] = {}
 
     # ----- lifecycle -------------------------------------------------------------------------
     def start(self) -> Fleet:
@@ -91,6 +99,14 @@ class Fleet:
                 s.bind((self.cfg.bind_address(), port))
                 s.setblocking(False)
                 self._endpoints.append(s.getsockname()[:2])
+            for i, port in enumerate(self.cfg.tcp_ports or []):
+                t = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+                self._tcp_listen[i] = t
+                t.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                t.bind((self.cfg.bind_address(), port))
+                t.listen(4)
+                t.setblocking(False)
+                self._tcp_endpoints[i] = t.getsockname()[:2]
         except OSError as exc:
             self._close_sockets()
             raise OSError(f"cannot bind vehicle socket on {self.cfg.bind_address()}: {exc}") \
@@ -121,7 +137,7 @@ class Fleet:
         self.stop()
 
     def _close_sockets(self) -> None:
-        for s in self._socks:
+        for s in [*self._socks, *self._tcp_listen.values(), *self._tcp_client.values()]:
             s.close()
 
     def _run_thread(self) -> None:
@@ -140,13 +156,17 @@ class Fleet:
         self._stop = asyncio.Event()
         for i, s in enumerate(self._socks):
             loop.add_reader(s.fileno(), self._on_readable, i)
+        for i, t in self._tcp_listen.items():
+            loop.add_reader(t.fileno(), self._on_accept, i)
         try:
             self._wall0 = time.monotonic()
             self._ready.set()
             await (self._run_lockstep() if self.cfg.lockstep else self._run_realtime())
         finally:
-            for s in self._socks:
+            for s in [*self._socks, *self._tcp_listen.values()]:
                 loop.remove_reader(s.fileno())
+            for i in list(self._tcp_client):
+                self._tcp_close(i)
 
     # ----- clocks ----------------------------------------------------------------------------
     def _loss_now(self) -> float:
@@ -193,15 +213,104 @@ class Fleet:
 
     def _send(self, i: int, gram: bytes) -> None:
         dest = self._dest[i]
-        if dest is None or self._silenced(i):
+        if (dest is None and i not in self._tcp_client) or self._silenced(i):
             return
         if self._dropped(i):
             self._faults[i]["tx_dropped_fault"] += 1
+            return
+        if i in self._tcp_client:
+            self._tcp_send(i, gram)
+        if dest is None:
             return
         try:
             self._socks[i].sendto(gram, dest)
         except OSError:
             self._faults[i]["tx_errors"] += 1
+
+    # ----- TCP (one client per vehicle) ------------------------------------------------------
+    def _on_accept(self, i: int) -> None:
+        try:
+            conn, _ = self._tcp_listen[i].accept()
+        except (BlockingIOError, InterruptedError, OSError):
+            return
+        if i in self._tcp_client:
+            self._faults[i]["tcp_extra_client"] += 1
+            conn.close()
+            return
+        conn.setblocking(False)
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._tcp_client[i] = conn
+        self._tcp_out[i] = bytearray()
+        self._has_dest[i] = True
+        self._faults[i]["tcp_clients"] += 1
+        asyncio.get_running_loop().add_reader(conn.fileno(), self._on_tcp, i)
+
+    def _on_tcp(self, i: int) -> None:
+        conn = self._tcp_client.get(i)
+        if conn is None:
+            return
+        try:
+            data = conn.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            data = b""
+        if not data:
+            self._tcp_close(i)
+            return
+        if self._silenced(i) or self._dropped(i):
+            self._faults[i]["rx_dropped_fault"] += 1
+            return
+        replies, _ = self.engine.receive(i, data, self._loss_now(), stream=True)
+        for gram in replies:
+            self._send(i, gram)
+
+    def _tcp_send(self, i: int, data: bytes) -> None:
+        out = self._tcp_out[i]
+        if out:  # earlier bytes still queued: keep the stream in order
+            if len(out) + len(data) > _TCP_QUEUE_MAX:
+                self._faults[i]["tx_tcp_full"] += 1
+                return
+            out += data
+            return
+        try:
+            sent = self._tcp_client[i].send(data)
+        except (BlockingIOError, InterruptedError):
+            sent = 0
+        except OSError:
+            self._tcp_close(i)
+            return
+        if sent < len(data):
+            out += data[sent:]
+            asyncio.get_running_loop().add_writer(self._tcp_client[i].fileno(),
+                                                  self._tcp_flush, i)
+
+    def _tcp_flush(self, i: int) -> None:
+        conn, out = self._tcp_client.get(i), self._tcp_out.get(i)
+        if conn is None or out is None:
+            return
+        try:
+            sent = conn.send(out)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            self._tcp_close(i)
+            return
+        del out[:sent]
+        if not out:
+            asyncio.get_running_loop().remove_writer(conn.fileno())
+
+    def _tcp_close(self, i: int) -> None:
+        conn = self._tcp_client.pop(i, None)
+        self._tcp_out.pop(i, None)
+        if conn is None:
+            return
+        loop = asyncio.get_running_loop()
+        with contextlib.suppress(Exception):
+            loop.remove_reader(conn.fileno())
+            loop.remove_writer(conn.fileno())
+        conn.close()
+        self._has_dest[i] = self._dest[i] is not None
 
     def _on_readable(self, i: int) -> None:
         sock = self._socks[i]
@@ -257,6 +366,10 @@ class Fleet:
         """(host, port) vehicle i listens on: where a client sends to."""
         host, port = self._endpoints[self._index(i)]
         return host, port
+
+    def tcp_endpoint(self, i: int) -> tuple[str, int] | None:
+        """(host, port) of vehicle i's TCP server, or None without one."""
+        return self._tcp_endpoints.get(self._index(i))
 
     def send_port(self, i: int) -> int | None:
         """Port vehicle i sends to (None in udpin mode)."""
@@ -320,7 +433,7 @@ class Fleet:
             "lat_deg": float(lat), "lon_deg": float(lon), "height_m": v.height_m,
             "home_ne_m": tuple(float(x) for x in a.home_m[i, :2]),
             "vel_m_s": tuple(float(x) for x in a.bodies.vel_m_s[i]),
-            "mode": px4.mode_name(*v.mode), "custom_mode": int(a.custom_mode[i]),
+            "mode": v.mode_label(), "custom_mode": int(a.custom_mode[i]),
             "armed": v.armed, "landed_state": int(a.landed_state[i]),
             "sensor_ok": bool(a.sensor_ok[i]), "killed": bool(self._killed[i]),
             "sim_time_s": eng.now_s,

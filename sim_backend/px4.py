@@ -1,52 +1,49 @@
-"""PX4 constants the emulator speaks: custom modes, results, landed states, sensor bits, params.
+"""PX4 personality of the emulator: results, landed states, sensor bits, capabilities, params.
 
-custom_mode = main << 16 | sub << 24 (PX4's `px4_custom_mode`). The parameter table is a small
+The modes and their encoding (custom_mode = main << 16 | sub << 24) come from the shared
+tables in `mavswarm.autopilots`, re-exported here. The parameter table is a small
 PX4-named set with PX4 defaults; integer parameters use PX4's byte-wise INT32 encoding in the
 float field of PARAM_VALUE / PARAM_SET.
 """
 
 from __future__ import annotations
 
-import struct
 from dataclasses import dataclass
 
-# main modes
-MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO = 1, 2, 3, 4
-MAIN_ACRO, MAIN_OFFBOARD, MAIN_STAB = 5, 6, 7
-# AUTO sub modes
-SUB_READY, SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 1, 2, 3, 4, 5, 6
+# the modes and their encoding live in the shared per-autopilot tables
+from mavswarm.autopilots import (
+    MAIN_ACRO,
+    MAIN_ALTCTL,
+    MAIN_AUTO,
+    MAIN_MANUAL,
+    MAIN_OFFBOARD,
+    MAIN_POSCTL,
+    MAIN_STAB,
+    SUB_LAND,
+    SUB_LOITER,
+    SUB_MISSION,
+    SUB_READY,
+    SUB_RTL,
+    SUB_TAKEOFF,
+)
+from mavswarm.autopilots import PX4 as TABLE
+from mavswarm.autopilots import PX4_HOLD as HOLD
+from mavswarm.autopilots import PX4_LAND as LAND
+from mavswarm.autopilots import PX4_MODES as MODE_NAMES
+from mavswarm.autopilots import PX4_OFFBOARD as OFFBOARD
+from mavswarm.autopilots import PX4_POSCTL as POSCTL
+from mavswarm.autopilots import PX4_RTL as RTL
+from mavswarm.autopilots import PX4_TAKEOFF as TAKEOFF
+from mavswarm.autopilots import decode_param_bytewise as decode_param
+from mavswarm.autopilots import encode_param_bytewise as encode_param
+from mavswarm.autopilots import px4_custom_mode as custom_mode
+from mavswarm.autopilots import px4_split_custom_mode as split_custom_mode
 
-MODE_NAMES = {
-    (MAIN_MANUAL, 0): "MANUAL",
-    (MAIN_ALTCTL, 0): "ALTCTL",
-    (MAIN_POSCTL, 0): "POSCTL",
-    (MAIN_AUTO, SUB_READY): "AUTO.READY",
-    (MAIN_AUTO, SUB_TAKEOFF): "AUTO.TAKEOFF",
-    (MAIN_AUTO, SUB_LOITER): "AUTO.LOITER",
-    (MAIN_AUTO, SUB_MISSION): "AUTO.MISSION",
-    (MAIN_AUTO, SUB_RTL): "AUTO.RTL",
-    (MAIN_AUTO, SUB_LAND): "AUTO.LAND",
-    (MAIN_ACRO, 0): "ACRO",
-    (MAIN_OFFBOARD, 0): "OFFBOARD",
-    (MAIN_STAB, 0): "STABILIZED",
-}
-
-HOLD = (MAIN_AUTO, SUB_LOITER)
-TAKEOFF = (MAIN_AUTO, SUB_TAKEOFF)
-LAND = (MAIN_AUTO, SUB_LAND)
-RTL = (MAIN_AUTO, SUB_RTL)
-OFFBOARD = (MAIN_OFFBOARD, 0)
-POSCTL = (MAIN_POSCTL, 0)
-
-
-def custom_mode(main: int, sub: int = 0) -> int:
-    """PX4 custom_mode word for (main, sub)."""
-    return (main << 16) | (sub << 24)
-
-
-def split_custom_mode(value: int) -> tuple[int, int]:
-    """(main, sub) of a PX4 custom_mode word."""
-    return (value >> 16) & 0xFF, (value >> 24) & 0xFF
+__all__ = ["MAIN_ACRO", "MAIN_ALTCTL", "MAIN_AUTO", "MAIN_MANUAL", "MAIN_OFFBOARD",
+           "MAIN_POSCTL", "MAIN_STAB", "SUB_LAND", "SUB_LOITER", "SUB_MISSION", "SUB_READY",
+           "SUB_RTL", "SUB_TAKEOFF", "TABLE", "HOLD", "LAND", "MODE_NAMES", "OFFBOARD",
+           "POSCTL", "RTL", "TAKEOFF", "custom_mode", "split_custom_mode", "mode_name",
+           "encode_param", "decode_param"]
 
 
 def mode_name(main: int, sub: int = 0) -> str:
@@ -77,7 +74,6 @@ FLIGHT_SW_VERSION = (1 << 24) | (16 << 16) | (0 << 8) | 0xFF  # "PX4 v1.16.0 off
 
 PARAM_REAL32, PARAM_INT32 = 9, 6
 INT32_MAX = 2**31 - 1
-_INT_TYPES = {1, 2, 3, 4, 5, 6, 7, 8}
 
 
 @dataclass(frozen=True)
@@ -115,17 +111,3 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("SYS_AUTOSTART", 10040, 0, 9999999, PARAM_INT32),
 )
 PARAM_INDEX = {p.name: k for k, p in enumerate(PARAM_SPECS)}
-
-
-def encode_param(value: float, ptype: int) -> float:
-    """The float carried in PARAM_VALUE for `value` of MAV_PARAM_TYPE `ptype` (byte-wise ints)."""
-    if ptype in _INT_TYPES:
-        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-    return float(value)
-
-
-def decode_param(wire: float, ptype: int) -> float:
-    """Inverse of `encode_param` for a PARAM_SET value of type `ptype`."""
-    if ptype in _INT_TYPES:
-        return float(struct.unpack("<i", struct.pack("<f", wire))[0])
-    return float(wire)

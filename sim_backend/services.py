@@ -22,7 +22,8 @@ from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim_backend import commands, px4
+from mavswarm.autopilots import ARDUPILOT_STREAM_GROUPS
+from sim_backend import px4
 
 if TYPE_CHECKING:
     from sim_backend.vehicle import Vehicle
@@ -35,16 +36,16 @@ _FTP_SESSION_OPS = {5, 7, 15}
 
 def param_value(v: Vehicle, k: int) -> mavlink.MAVLink_message:
     """PARAM_VALUE for parameter index k of vehicle v."""
-    spec = px4.PARAM_SPECS[k]
-    wire = px4.encode_param(v.params[spec.name], spec.type)
+    spec = v.param_specs[k]
+    wire = v.table.encode_param(v.params[spec.name], spec.type)
     return mavlink.MAVLink_param_value_message(
-        spec.name.encode(), wire, spec.type, len(px4.PARAM_SPECS), k)
+        spec.name.encode(), wire, spec.type, len(v.param_specs), k)
 
 
 def _param_list(v, msg, now_s) -> list:
     if not v.targets_me(msg):
         return []
-    return [param_value(v, k) for k in range(len(px4.PARAM_SPECS))]
+    return [param_value(v, k) for k in range(len(v.param_specs))]
 
 
 def _param_read(v, msg, now_s) -> list:
@@ -52,8 +53,8 @@ def _param_read(v, msg, now_s) -> list:
         return []
     k = int(msg.param_index)
     if k < 0:
-        k = px4.PARAM_INDEX.get(msg.param_id, -1)
-    if not 0 <= k < len(px4.PARAM_SPECS):
+        k = v.param_index.get(msg.param_id, -1)
+    if not 0 <= k < len(v.param_specs):
         v.counts["bad_param"] += 1
         return []
     return [param_value(v, k)]
@@ -62,13 +63,13 @@ def _param_read(v, msg, now_s) -> list:
 def _param_set(v, msg, now_s) -> list:
     if not v.targets_me(msg):
         return []
-    k = px4.PARAM_INDEX.get(msg.param_id, -1)
+    k = v.param_index.get(msg.param_id, -1)
     if k < 0:
         v.counts["bad_param"] += 1
         return []
-    spec = px4.PARAM_SPECS[k]
-    value = px4.decode_param(float(msg.param_value), int(msg.param_type))
-    if spec.type == px4.PARAM_INT32 and math.isfinite(value):
+    spec = v.param_specs[k]
+    value = v.table.decode_param(float(msg.param_value), int(msg.param_type))
+    if spec.type != px4.PARAM_REAL32 and math.isfinite(value):
         value = float(round(value))
     if not (math.isfinite(value) and spec.lo <= value <= spec.hi):
         v.counts["bad_param"] += 1
@@ -136,10 +137,22 @@ def set_mode_message(v: Vehicle, msg: mavlink.MAVLink_message, loss: float) -> l
     """SET_MODE as DO_SET_MODE (`loss`: the loss clock, for offboard availability)."""
     if not v.targets_me(msg, comp=False):
         return []
-    main, sub = px4.split_custom_mode(int(msg.custom_mode))
-    result = commands.set_mode(v, float(msg.base_mode), main, sub, loss)
+    result = v.set_mode_word(float(msg.base_mode), int(msg.custom_mode), loss)
     return [mavlink.MAVLink_command_ack_message(
         176, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())]
+
+
+def _data_stream(v, msg, now_s) -> list:
+    """REQUEST_DATA_STREAM: ArduPilot sets its stream groups' rates (PX4 ignores it)."""
+    if v.table.name != "ardupilot" or not v.targets_me(msg):
+        return _ignore(v, msg, now_s)
+    sid, hz = int(msg.req_stream_id), float(msg.req_message_rate)
+    ids = {m for g in ARDUPILOT_STREAM_GROUPS.values() for m in g} if sid == 0 else set(
+        ARDUPILOT_STREAM_GROUPS.get(sid, ()))
+    interval = 1.0 / hz if msg.start_stop and hz > 0 else math.inf
+    for mid in sorted(ids):
+        v.a.set_interval(v.i, mid, interval, now_s)
+    return []
 
 
 def _ignore(v, msg, now_s) -> list:
@@ -156,6 +169,6 @@ HANDLERS = {
     "MISSION_CLEAR_ALL": _mission_clear,
     "FILE_TRANSFER_PROTOCOL": _ftp,
     "TIMESYNC": _timesync,
-    "REQUEST_DATA_STREAM": _ignore,
+    "REQUEST_DATA_STREAM": _data_stream,
     "PING": _ignore,
 }

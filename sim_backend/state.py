@@ -36,6 +36,9 @@ class FleetArrays:
     stream_ids: tuple[int, ...] = ()
     default_interval_s: np.ndarray = field(default=None)  # (S,) inf = off
     spread_phases: bool = True  # stagger streams over ticks (real time); False: all at once
+    autopilot_id: int = px4.MAV_AUTOPILOT_PX4  # HEARTBEAT.autopilot of every vehicle
+    capabilities: int = px4.CAPABILITIES  # AUTOPILOT_VERSION
+    sw_version: int = px4.FLIGHT_SW_VERSION
     n: int = field(init=False)
 
     def __post_init__(self) -> None:
@@ -51,6 +54,8 @@ class FleetArrays:
         self.gps_err_m = np.zeros((n, 3))
         self.flight_s = np.zeros(n)
         self.sensor_ok = np.ones(n, dtype=bool)
+        self.health_bits = np.full(n, px4.SENSOR_BITS, dtype=np.uint32)  # SYS_STATUS health
+        self.fix_type = np.full(n, 3, dtype=np.uint8)  # GPS_RAW_INT
         self.sp_type_mask = np.full(n, 0x9F8, dtype=np.uint16)
         s = len(self.stream_ids)
         if self.default_interval_s is None:

@@ -54,7 +54,7 @@ def _reported(a: FleetArrays, idx: np.ndarray) -> np.ndarray:
 
 
 def heartbeat(a: FleetArrays, idx: np.ndarray, now_s: float) -> Fields:
-    return {"type": px4.MAV_TYPE_QUADROTOR, "autopilot": px4.MAV_AUTOPILOT_PX4,
+    return {"type": px4.MAV_TYPE_QUADROTOR, "autopilot": a.autopilot_id,
             "base_mode": a.base_mode[idx], "custom_mode": a.custom_mode[idx],
             "system_status": a.system_status[idx], "mavlink_version": 3}
 
@@ -66,7 +66,8 @@ def _battery_pct(a: FleetArrays, idx: np.ndarray) -> np.ndarray:
 def sys_status(a: FleetArrays, idx: np.ndarray, now_s: float) -> Fields:
     bits = px4.SENSOR_BITS
     return {"onboard_control_sensors_present": bits, "onboard_control_sensors_enabled": bits,
-            "onboard_control_sensors_health": bits, "load": 200, "voltage_battery": 16200,
+            "onboard_control_sensors_health": a.health_bits[idx], "load": 200,
+            "voltage_battery": 16200,
             "current_battery": -1, "battery_remaining": _battery_pct(a, idx)}
 
 
@@ -118,7 +119,8 @@ def gps_raw_int(a: FleetArrays, idx: np.ndarray, now_s: float) -> Fields:
     lat, lon, alt = _geo(a, _reported(a, idx))
     v = a.bodies.vel_m_s[idx]
     cog = np.rint(np.degrees(np.arctan2(v[:, 1], v[:, 0])) * 100.0) % 36000
-    return {"time_usec": int(now_s * 1e6), "fix_type": 3, "lat": lat, "lon": lon,
+    return {"time_usec": int(now_s * 1e6), "fix_type": a.fix_type[idx], "lat": lat,
+            "lon": lon,
             "alt": np.rint(alt * 1000.0), "eph": 80, "epv": 120,
             "vel": np.rint(np.hypot(v[:, 0], v[:, 1]) * 100.0), "cog": cog,
             "satellites_visible": 14, "alt_ellipsoid": np.rint(alt * 1000.0)}
@@ -133,7 +135,7 @@ def battery_status(a: FleetArrays, idx: np.ndarray, now_s: float) -> Fields:
 
 
 def autopilot_version(a: FleetArrays, idx: np.ndarray, now_s: float) -> Fields:
-    return {"capabilities": px4.CAPABILITIES, "flight_sw_version": px4.FLIGHT_SW_VERSION,
+    return {"capabilities": a.capabilities, "flight_sw_version": a.sw_version,
             "uid": 0x4D53_0000_0000 + a.sysid[idx].astype(np.uint64)}
 
 

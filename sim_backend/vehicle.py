@@ -29,14 +29,22 @@ INF = math.inf
 
 
 class Vehicle:
-    """Protocol state of vehicle `index` of `arrays` (which it updates in place)."""
+    """Protocol state of vehicle `index` of `arrays` (which it updates in place); PX4's
+    personality (`sim_backend.ardupilot.ArduCopterVehicle` is ArduCopter's)."""
+
+    table = px4.TABLE  # the shared per-autopilot table (modes, parameter encoding)
+    param_specs = px4.PARAM_SPECS
+    param_index = px4.PARAM_INDEX
+    sysid_param = "MAV_SYS_ID"
+    command_handlers = commands.HANDLERS
+    pending_text = ""  # a STATUSTEXT to send after the current command's ACK
 
     def __init__(self, index: int, arrays: FleetArrays, params: dict | None = None) -> None:
         self.i = index
         self.a = arrays
         self.sysid = int(arrays.sysid[index])
-        self.params = {p.name: float(p.default) for p in px4.PARAM_SPECS}
-        self.params["MAV_SYS_ID"] = float(self.sysid)
+        self.params = {p.name: float(p.default) for p in self.param_specs}
+        self.params[self.sysid_param] = float(self.sysid)
         self.params.update(params or {})
         self.counts: Counter = Counter()
         self.mode = px4.HOLD
@@ -64,6 +72,19 @@ class Vehicle:
     def height_m(self) -> float:
         """Height above ground (m)."""
         return float(self.a.bodies.pos_m[self.i, 2] - self.a.bodies.ground_m[self.i])
+
+    def mode_label(self) -> str:
+        """PX4's name of the current mode."""
+        return px4.mode_name(*self.mode)
+
+    def rtl_alt_m(self) -> float:
+        """Return altitude above home (RTL_RETURN_ALT)."""
+        return float(self.params["RTL_RETURN_ALT"])
+
+    def set_mode_word(self, base: float, custom: int, loss: float) -> int:
+        """SET_MODE: custom_mode split into PX4's main and sub mode; a MAV_RESULT."""
+        main, sub = px4.split_custom_mode(custom)
+        return commands.set_mode(self, base, main, sub, loss)
 
     def apply_speeds(self) -> None:
         """Write speed limits for the current mode from the parameters into the kinematics."""

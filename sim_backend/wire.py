@@ -129,7 +129,9 @@ def _classify(bad: mavlink.MAVLink_message) -> str:
 class Link:
     """One vehicle's MAVLink codec: parse datagrams, count bad input, pack replies."""
 
-    def __init__(self, sysid: int, compid: int = 1, signing_key: bytes | None = None) -> None:
+    def __init__(self, sysid: int, compid: int = 1, signing_key: bytes | None = None,
+                 stream: bool = False) -> None:
+        self.stream = stream  # a byte stream (TCP): the parser keeps state between reads
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
         self.counts: Counter = Counter()
@@ -145,8 +147,10 @@ class Link:
         self.mav.have_prefix_error = False
 
     def parse(self, data: bytes) -> list:
-        """Decoded, acceptable messages of one datagram; everything else is counted and dropped."""
-        self._reset()
+        """Decoded, acceptable messages of one datagram (or stream read); everything else is
+        counted and dropped."""
+        if not self.stream:
+            self._reset()
         self.last_signed = 0
         self.counts["rx_datagrams"] += 1
         try:
@@ -155,7 +159,7 @@ class Link:
             self.counts["malformed"] += 1
             self._reset()
             return []
-        if self.mav.buf_len() > 0:
+        if self.mav.buf_len() > 0 and not self.stream:
             self.counts["truncated"] += 1
         good = []
         for m in msgs:

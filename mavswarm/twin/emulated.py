@@ -62,6 +62,8 @@ def start_fleet(mission: Mission, signing_key: bytes | None,
     known = set(DEFAULT_RATES_HZ)
     rates = {mid: hz for mid, hz in streams if mid in known}
     chem_hz = rates.pop(251, 1.0)
+    if em.autopilot == "ardupilot":  # streams nothing until the sessions ask
+        rates, chem_hz = {}, 0.0
     socks = _server_sockets(n)
     ports = [s.getsockname()[1] for s in socks]
     cfg = FleetConfig(
@@ -71,7 +73,8 @@ def start_fleet(mission: Mission, signing_key: bytes | None,
         speed_factor=em.speed_factor, lockstep=em.lockstep, physics_hz=em.physics_hz,
         spill_ne_m=(mission.spill.y_m, mission.spill.x_m), plume=mission.sensor.plume,
         sigma_m=mission.sensor.sigma_m, sensor_rate_hz=chem_hz, gps_noise_m=em.gps_noise_m,
-        seed=mission.seed, signing_key=signing_key, stream_rates_hz=rates)
+        seed=mission.seed, signing_key=signing_key, stream_rates_hz=rates,
+        autopilot=em.autopilot, ready_delay_s=em.ready_delay_s)
     fleet = Fleet(cfg) if in_process else ProcessFleet(cfg)
     try:
         fleet.start()

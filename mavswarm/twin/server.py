@@ -148,10 +148,13 @@ def session_config(mission: Mission, index: int, opts: TwinOptions) -> SessionCo
 
     Real autopilots get the stream plan over MAVLink (SET_MESSAGE_INTERVAL, per link); the
     embedded emulator is created with the same plan, so its sessions skip that handshake
-    (with a thousand vehicles the default streams would flood the link before it ends).
+    (with a thousand vehicles the default streams would flood the link before it ends);
+    emulated ArduPilot vehicles stream nothing until asked, so they get the plan as real ones.
     """
     f = mission.flight
-    streams = () if mission.vehicles.emulate is not None else stream_plan(mission, opts)
+    em = mission.vehicles.emulate
+    preset = em is not None and em.autopilot == "px4"
+    streams = () if preset else stream_plan(mission, opts)
     return SessionConfig(
         layer_alt_m=layer_alt_m(mission, index), arrival_tolerance_m=f.arrival_tolerance_m,
         setpoint_rate_hz=f.setpoint_rate_hz, heartbeat_timeout_s=f.heartbeat_timeout_s,

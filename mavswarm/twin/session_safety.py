@@ -22,11 +22,7 @@ from mavswarm.twin.vehicle_state import (
     CMD_INTERVAL,
     CMD_LAND,
     CMD_REQUEST,
-    CMD_SET_MODE,
-    MODE_FLAGS,
     ON_GROUND,
-    PX4_HOLD,
-    PX4_LAND,
     Phase,
 )
 
@@ -74,8 +70,8 @@ class SafetyMixin:
             return
         self._enter(Phase.LANDING, now)
         self.events.append((now, "landing"))
-        if not self.lost and self.tel.mode != PX4_LAND:
-            self.commands.push(CMD_SET_MODE, (MODE_FLAGS, *PX4_HOLD), label="hold")
+        if not self.lost and self.ap.hold_before_land and self.tel.mode != self.ap.land:
+            self._set_mode(self.ap.hold, "hold")
         self._push_land(now)
 
     @property
@@ -103,8 +99,12 @@ class SafetyMixin:
         return "unreachable" if self.lost else "airborne"
 
     def _push_land(self, now: float) -> None:
+        """NAV_LAND (PX4) or DO_SET_MODE LAND (ArduPilot), as the table says."""
         self._land_push_s = now
-        self.commands.push(CMD_LAND, (), label="land")
+        if self.ap.land_by_mode:
+            self._set_mode(self.ap.land, "land")
+        else:
+            self._cmd(CMD_LAND, (), label="land")
 
     def _step_landing(self, now: float) -> None:
         """Retry until confirmed down: NAV_LAND while not on the ground, DISARM once it is,
@@ -119,17 +119,19 @@ class SafetyMixin:
         on_ground = t.landed_state == ON_GROUND and self._ground_s >= self._land_s
         self._land_push_s = now
         if on_ground and t.armed:
-            self.commands.push(CMD_ARM, (0,), label="disarm")
+            self._cmd(CMD_ARM, (0,), label="disarm")
         elif not t.armed and self._hb_disarmed_s >= self._land_s:
-            self.commands.push(CMD_REQUEST, (mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,),
-                               label="landed state")
-        elif t.mode != PX4_LAND or self.commands.log[-1:] and self.commands.log[-1].label \
+            self._cmd(CMD_REQUEST, (mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,),
+                      label="landed state")
+        elif t.mode != self.ap.land or self.commands.log[-1:] and self.commands.log[-1].label \
                 == "land" and self.commands.log[-1].result != "ACCEPTED":
             self._push_land(now)
 
     @property
     def off_streams(self) -> tuple[int, ...]:
-        """Message ids this session turns off on its link."""
+        """Message ids this session turns off on its link (none where nothing flows unasked)."""
+        if not self.ap.streams_by_default:
+            return ()
         return tuple(mid for mid, hz in self.cfg.streams if hz <= 0)
 
     def check_streams(self, counts: dict[int, int], now: float) -> None:
@@ -157,4 +159,4 @@ class SafetyMixin:
             self._stream_resends += 1
             self.events.append((now, f"streams re-sent: {still}"))
             for mid in still:
-                self.commands.push(CMD_INTERVAL, (mid, -1), label=f"interval {mid}")
+                self._cmd(CMD_INTERVAL, (mid, -1), label=f"interval {mid}")

@@ -5,15 +5,23 @@
 start-up / landing sequence on. Nothing here touches a socket or the wall clock, so every
 timeout is tested by passing `now`.
 
-Start-up, as PX4 wants it (docs/twin.md, "PX4 facts the server relies on"): heartbeat ->
-configure streams (SET_MESSAGE_INTERVAL), confirmed by seeing the turned-off streams stop,
-and ask for HOME_POSITION -> wait for position, home and health -> wait for the pacer's token
-and a fresh heartbeat -> (HOLD first when the vehicle is still in OFFBOARD from an earlier
-flight) -> ARM -> NAV_TAKEOFF to this vehicle's altitude layer (AMSL) at once (before PX4's
-COM_DISARM_PRFLT) -> stream the setpoint for `lead_s` -> DO_SET_MODE OFFBOARD -> READY.
-Landing and the end states: `session_safety`.
+One state machine for every autopilot: the first autopilot HEARTBEAT picks the vehicle's
+table (`mavswarm.autopilots.detect`: PX4 or ArduPilot, so both can fly in one mission) and the
+table says where the sequences differ. Start-up (docs/twin.md, "PX4 facts" / "ArduPilot
+facts"): heartbeat -> configure streams (SET_MESSAGE_INTERVAL; on PX4 confirmed by seeing the
+turned-off streams stop, on ArduPilot only the wanted streams are asked for, nothing else
+flows), ask for HOME_POSITION, set the table's failsafe parameters (ArduPilot: SYSID_MYGCS,
+FS_GCS_ENABLE = 5 land, each confirmed by its PARAM_VALUE) -> wait for position, home and
+health (ArduPilot: SYS_STATUS pre-arm bit, ~41 s after connect) -> wait for the pacer's token
+and a fresh heartbeat -> (PX4: HOLD first when still in OFFBOARD from an earlier flight;
+ArduPilot: GUIDED first) -> ARM -> NAV_TAKEOFF to this vehicle's altitude layer at once (PX4:
+AMSL, before COM_DISARM_PRFLT; ArduPilot: metres above home, before DISARM_DELAY) -> PX4:
+stream the setpoint for `lead_s` -> DO_SET_MODE OFFBOARD; ArduPilot: already in GUIDED ->
+READY. Landing and the end states: `session_safety`.
 Setpoints are SET_POSITION_TARGET_GLOBAL_INT in MAV_FRAME_GLOBAL_INT (5, AMSL = home + layer),
-never frame 6 (PX4 v1.16 bug) and never LOCAL_NED (each PX4 has its own local origin).
+never frame 6 (PX4 v1.16 bug) and never LOCAL_NED (each PX4 has its own local origin). PX4
+needs them re-streamed (`setpoint_rate_hz`); ArduPilot holds the last one indefinitely, so a
+round costs one setpoint frame per moved vehicle and nothing is re-streamed.
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavswarm.autopilots import PX4, Autopilot, detect
 from mavswarm.twin.commands import CommandQueue
 from mavswarm.twin.frames import horizontal_distance_m
 from mavswarm.twin.session_safety import SafetyMixin
@@ -34,12 +43,9 @@ from mavswarm.twin.vehicle_state import (
     CMD_SET_MODE,
     CMD_TAKEOFF,
     GPS_HEALTH,
-    MODE_FLAGS,
     ON_GROUND,
     POSITION_ONLY_MASK,
     PREARM_HEALTH,
-    PX4_HOLD,
-    PX4_OFFBOARD,
     SERVER_COMPID,
     SERVER_SYSID,
     Phase,
@@ -74,6 +80,7 @@ class VehicleSession(SafetyMixin):
     may_arm: bool = True  # the start-up pacer's token (`Twins` hands them out in waves)
     stale_rounds: int = 0  # consecutive live rounds without a fresh report
     streams_confirmed: bool = False  # the streams turned off were seen to stop
+    ap: Autopilot = PX4  # the autopilot's table, from its first HEARTBEAT
 
     def __post_init__(self) -> None:
         self.commands = CommandQueue(self.sysid, self.compid, self.cfg.retry_s, self.cfg.attempts)
@@ -92,6 +99,7 @@ class VehicleSession(SafetyMixin):
         self._preflight_ok = False
         self._stream_ref: tuple[float, dict[int, int]] | None = None
         self._stream_resends = 0
+        self._params: dict[str, tuple[float, int, float, int]] = {}  # name: value, type, sent, n
         if not self.off_streams:
             self.streams_confirmed = True
 
@@ -117,14 +125,16 @@ class VehicleSession(SafetyMixin):
         else:
             self._hb_disarmed_s = now
         cm = msg.custom_mode
-        self.tel.mode = ((cm >> 16) & 0xFF, (cm >> 24) & 0xFF)
+        self.tel.mode = self.ap.split_mode(cm)
         if self.lost:
             self.lost = False
             self.events.append((now, "rejoined"))
             self._recover(now)
         if not self.ever_heard:
             self.ever_heard = True
-            self.events.append((now, "connected"))
+            self.ap = detect(msg.autopilot)
+            self.tel.mode = self.ap.split_mode(cm)
+            self.events.append((now, f"connected ({self.ap.name})"))
             self._configure()
             self._enter(Phase.PREFLIGHT, now)
 
@@ -173,6 +183,16 @@ class VehicleSession(SafetyMixin):
     def _on_sys_status(self, msg, now: float) -> None:
         self.tel.health = msg.onboard_control_sensors_health
         self.tel.present = msg.onboard_control_sensors_present
+
+    def _on_param_value(self, msg, now: float) -> None:
+        name = msg.param_id.decode() if isinstance(msg.param_id, bytes) else msg.param_id
+        want = self._params.get(name)
+        if want is None:
+            return
+        value = self.ap.decode_param(float(msg.param_value), int(msg.param_type))
+        if abs(value - want[0]) < 1e-3:
+            del self._params[name]
+            self.events.append((now, f"param {name} = {value:g} confirmed"))
 
     # ---- round interface ----------------------------------------------------------------
     @property
@@ -235,7 +255,10 @@ class VehicleSession(SafetyMixin):
             if step is not None:
                 step(self, now)
         out = self.commands.poll(now)
+        if self._params and not self.lost:
+            out.extend(self._param_sets(now))
         if (self.target is not None and self.phase in _STREAM_PHASES
+                and self.ap.restream_setpoints
                 and now - self._last_sp_s >= 1.0 / self.cfg.setpoint_rate_hz):
             self.restreams += 1
             out.append(self._setpoint(now))
@@ -261,20 +284,53 @@ class VehicleSession(SafetyMixin):
         if self.phase not in (Phase.FAILED, Phase.LANDING, Phase.DONE):
             self._fail(reason, now)
 
+    def _cmd(self, command: int, params: tuple[float, ...] = (), on_done=None,
+             label: str = "") -> None:
+        """Queue a COMMAND_LONG, unused params filled as this autopilot wants them."""
+        self.commands.push(command, self.ap.pad(params), on_done, label=label)
+
+    def _set_mode(self, mode, label: str, on_done=None, armed: bool = False) -> None:
+        params = self.ap.set_mode_params(mode, ARMED_FLAG if armed else 0)
+        self._cmd(CMD_SET_MODE, params, on_done, label=label)
+
     def _configure(self) -> None:
+        """Stream plan, HOME_POSITION request, failsafe parameters (from the table)."""
         for msg_id, rate_hz in self.cfg.streams:
+            if rate_hz <= 0 and not self.ap.streams_by_default:
+                continue  # nothing flows unasked: there is nothing to turn off
             interval_us = 1e6 / rate_hz if rate_hz > 0 else -1
-            self.commands.push(CMD_INTERVAL, (msg_id, interval_us), label=f"interval {msg_id}")
-        self.commands.push(CMD_REQUEST, (mavlink2.MAVLINK_MSG_ID_HOME_POSITION,), label="home")
+            self._cmd(CMD_INTERVAL, (msg_id, interval_us), label=f"interval {msg_id}")
+        self._cmd(CMD_REQUEST, (mavlink2.MAVLINK_MSG_ID_HOME_POSITION,), label="home")
+        self.streams_confirmed = not self.off_streams
+        for name, value, ptype in self.ap.failsafe_params:
+            self._params[name] = (value, ptype, -math.inf, 0)
+
+    def _param_sets(self, now: float) -> list[mavlink2.MAVLink_message]:
+        """PARAM_SET for each failsafe parameter not yet confirmed, re-sent every
+        `param_retry_s`; after `attempts` sends the start-up fails (no flight without it)."""
+        out = []
+        for name, (value, ptype, sent_s, n) in list(self._params.items()):
+            if now - sent_s < self.cfg.param_retry_s:
+                continue
+            if n >= self.cfg.attempts:
+                self._params.clear()
+                if self.phase in (Phase.PREFLIGHT, Phase.CONNECTING):
+                    self._fail(f"failsafe: {name} = {value:g} not confirmed", now)
+                return out
+            self._params[name] = (value, ptype, now, n + 1)
+            out.append(mavlink2.MAVLink_param_set_message(
+                self.sysid, self.compid, name.encode(), self.ap.encode_param(value, ptype),
+                ptype))
+        return out
 
     def _preflight_ready(self) -> bool:
         t = self.tel
-        if not self.streams_confirmed:
+        if not self.streams_confirmed or self._params:
             return False
         if t.pos_boot_ms < 0 or math.isnan(t.home_alt_m):
             return False
-        if t.health is None:
-            return True
+        if t.health is None:  # PX4 streams SYS_STATUS unasked; ArduPilot must report it
+            return self.ap.streams_by_default
         need = GPS_HEALTH | (PREARM_HEALTH if (t.present or 0) & PREARM_HEALTH else 0)
         return (t.health & need) == need
 
@@ -284,7 +340,8 @@ class VehicleSession(SafetyMixin):
         if not self._preflight_ok:
             if self._preflight_ready():
                 self._preflight_ok = True
-            elif now - self._phase_s > self.cfg.preflight_timeout_s:
+            elif now - self._phase_s > max(self.cfg.preflight_timeout_s,
+                                           self.ap.ready_timeout_s):
                 self._fail("preflight: no position/home/health", now)
                 return
         # arm only with a start-up token (the pacer's wave) and right after a heartbeat, so
@@ -292,8 +349,8 @@ class VehicleSession(SafetyMixin):
         if (self._preflight_ok and self.may_arm
                 and now - self.last_heartbeat_s <= self.cfg.arm_heartbeat_s):
             self._enter(Phase.ARMING, now)
-            if self.tel.mode == PX4_OFFBOARD:  # PX4 stays in OFFBOARD after an auto-disarm
-                self.commands.push(CMD_SET_MODE, (MODE_FLAGS, *PX4_HOLD), label="hold")
+            if self.ap.arm_in is None and self.tel.mode == self.ap.flight:
+                self._set_mode(self.ap.hold, "hold")  # PX4 stays in OFFBOARD after a disarm
             self._push_arm()
 
     def _step_arming(self, now: float) -> None:
@@ -302,17 +359,27 @@ class VehicleSession(SafetyMixin):
             self._push_arm()
 
     def _push_arm(self) -> None:
+        if self.ap.arm_in is not None and self.tel.mode != self.ap.arm_in:
+            self._set_mode(self.ap.arm_in, self.ap.mode_name(self.ap.arm_in).lower(),
+                           self._arm_mode_done)
+            return
         self.flown = True
-        self.commands.push(CMD_ARM, (1,), self._arm_done, label="arm")
+        self._cmd(CMD_ARM, (1,), self._arm_done, label="arm")
+
+    def _arm_mode_done(self, result: str, now: float) -> None:
+        if result == "ACCEPTED" or (result == "TIMEOUT" and self.tel.mode == self.ap.arm_in):
+            self.tel.mode = self.ap.arm_in  # the heartbeat confirms it; arm at once
+            self._push_arm()
+        else:
+            self._retry_step("mode", result, now)
 
     def _arm_done(self, result: str, now: float) -> None:
         # a lost ACK of an arm PX4 executed: the heartbeat says armed, take off at once
         if result == "ACCEPTED" or (result == "TIMEOUT" and self.tel.armed):
-            self.commands.push(CMD_REQUEST, (mavlink2.MAVLINK_MSG_ID_HOME_POSITION,), label="home")
-            alt = self.tel.home_alt_m + self.cfg.layer_alt_m
-            nan = math.nan
-            self.commands.push(CMD_TAKEOFF, (nan, nan, nan, nan, nan, nan, alt),
-                               self._takeoff_done, label="takeoff")
+            self._cmd(CMD_REQUEST, (mavlink2.MAVLINK_MSG_ID_HOME_POSITION,), label="home")
+            p7 = self.ap.takeoff_p7(self.tel.home_alt_m, self.cfg.layer_alt_m)
+            self._cmd(CMD_TAKEOFF, (self.ap.command_pad,) * 6 + (p7,), self._takeoff_done,
+                      label="takeoff")
         else:
             self._retry_step("arm", result, now)
 
@@ -328,7 +395,7 @@ class VehicleSession(SafetyMixin):
         """A rejected arm/take-off: report it with its MAV_RESULT and try again a few times."""
         self.events.append((now, f"{what} rejected: {result}"))
         self._step_tries += 1
-        if self._step_tries >= self.cfg.step_attempts:
+        if self._step_tries >= max(self.cfg.step_attempts, self.ap.arm_attempts):
             self._fail(f"{what}: {result}", now)
         else:  # back off: 1, 2, 3, ... lead times
             self._retry_at = now + self.cfg.lead_s * self._step_tries
@@ -343,30 +410,31 @@ class VehicleSession(SafetyMixin):
     def _step_streaming(self, now: float) -> None:
         if self.commands.busy:
             return
-        if self.tel.mode == PX4_OFFBOARD:
+        flight = self.ap.flight
+        if self.tel.mode == flight:
             self._enter(Phase.READY, now)
-            self.events.append((now, "offboard"))
-        elif now - self._phase_s >= self.cfg.lead_s:
+            self.events.append((now, self.ap.mode_name(flight).lower()))
+        elif now - self._phase_s >= (self.cfg.lead_s if self.ap.restream_setpoints else 0.0):
             self._phase_s = now
             self._step_tries += 1
             if self._step_tries > self.cfg.step_attempts:
-                self._fail("offboard: not entered", now)
+                self._fail(f"{self.ap.mode_name(flight).lower()}: not entered", now)
                 return
-            self.commands.push(CMD_SET_MODE, (MODE_FLAGS | ARMED_FLAG, *PX4_OFFBOARD),
-                               label="offboard")
+            self._set_mode(flight, self.ap.mode_name(flight).lower(), armed=True)
 
     def _step_ready(self, now: float) -> None:
-        """Back into OFFBOARD when a failsafe took the vehicle out of it while streaming."""
-        if self.tel.mode == PX4_OFFBOARD:
+        """Back into the flight mode (OFFBOARD / GUIDED) when a failsafe took the vehicle out
+        of it while flying the rounds."""
+        if self.tel.mode == self.ap.flight:
             self._mode_bad_since = None
             return
         if self._mode_bad_since is None:
             self._mode_bad_since = now
         elif now - self._mode_bad_since > 2 * self.cfg.lead_s and not self.commands.busy:
             self._mode_bad_since = now
-            self.events.append((now, "offboard re-entered"))
-            self.commands.push(CMD_SET_MODE, (MODE_FLAGS | ARMED_FLAG, *PX4_OFFBOARD),
-                               label="offboard")
+            name = self.ap.mode_name(self.ap.flight).lower()
+            self.events.append((now, f"{name} re-entered"))
+            self._set_mode(self.ap.flight, name, armed=True)
 
     def _recover(self, now: float) -> None:
         """After a rejoin: go on in offboard if still flying, else start over from preflight."""
@@ -388,13 +456,14 @@ _HANDLERS = {
     "HOME_POSITION": VehicleSession._on_home,
     "EXTENDED_SYS_STATE": VehicleSession._on_ext_state,
     "SYS_STATUS": VehicleSession._on_sys_status,
+    "PARAM_VALUE": VehicleSession._on_param_value,
 }
 # message ids the sessions read; the ingest path counts every other frame from its header
 TWIN_DECODES = frozenset(mavlink2.mavlink_map[name_id].id for name_id in (
     mavlink2.MAVLINK_MSG_ID_HEARTBEAT, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
     mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, mavlink2.MAVLINK_MSG_ID_COMMAND_ACK,
     mavlink2.MAVLINK_MSG_ID_HOME_POSITION, mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
-    mavlink2.MAVLINK_MSG_ID_SYS_STATUS))
+    mavlink2.MAVLINK_MSG_ID_SYS_STATUS, mavlink2.MAVLINK_MSG_ID_PARAM_VALUE))
 _STEPS = {
     Phase.PREFLIGHT: VehicleSession._step_preflight,
     Phase.ARMING: VehicleSession._step_arming,

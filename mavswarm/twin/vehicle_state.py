@@ -17,9 +17,6 @@ CMD_LAND = mavlink2.MAV_CMD_NAV_LAND
 CMD_SET_MODE = mavlink2.MAV_CMD_DO_SET_MODE
 CMD_INTERVAL = mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
 CMD_REQUEST = mavlink2.MAV_CMD_REQUEST_MESSAGE
-PX4_OFFBOARD = (6, 0)
-PX4_HOLD = (4, 3)
-PX4_LAND = (4, 6)
 SERVER_SYSID, SERVER_COMPID = 255, 190  # the twin server's own MAVLink identity
 MODE_FLAGS = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 ARMED_FLAG = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
@@ -64,6 +61,7 @@ class SessionConfig:
     virtual_sensor: bool = False
     sensor_name: str = "CHEM"
     streams: tuple[tuple[int, float], ...] = ()  # (message id, rate Hz; 0 = off)
+    param_retry_s: float = 1.0  # re-send an unconfirmed PARAM_SET this often
 
 
 @dataclass
@@ -91,7 +89,7 @@ class Telemetry:
     pos_bytes: int = 0
     home_alt_m: float = math.nan
     armed: bool = False
-    mode: tuple[int, int] = (0, 0)
+    mode: tuple[int, int] | int = (0, 0)  # the autopilot table's mode key
     landed_state: int = 0
     health: int | None = None
     present: int | None = None
