@@ -134,12 +134,30 @@ class SafetyMixin:
             return ()
         return tuple(mid for mid, hz in self.cfg.streams if hz <= 0)
 
+    @property
+    def on_streams(self) -> tuple[tuple[int, float], ...]:
+        """(message id, Hz) this session asks for."""
+        return tuple((mid, hz) for mid, hz in self.cfg.streams if hz > 0)
+
+    @property
+    def watched_streams(self) -> tuple[int, ...]:
+        """Message ids whose counts `check_streams` needs: the streams turned off (PX4), or
+        the streams asked for where nothing flows unasked (ArduPilot)."""
+        if self.ap.streams_by_default:
+            return self.off_streams
+        return tuple(mid for mid, _ in self.on_streams)
+
     def check_streams(self, counts: dict[int, int], now: float) -> None:
         """Confirm the stream plan took effect: `counts` are the frames received so far of
-        each stream turned off. Streams still arriving after their SET_MESSAGE_INTERVAL are
-        asked again (up to 3 times); arming waits for this (PX4's firehose before the plan
-        takes effect is what starves a loaded server of ACKs)."""
+        each watched stream. PX4: streams still arriving after their SET_MESSAGE_INTERVAL
+        are asked again (up to 3 times); arming waits for this (PX4's firehose before the
+        plan takes effect is what starves a loaded server of ACKs). ArduPilot: a stream
+        asked for that does not arrive is asked again (a lost request, or another client's
+        REQUEST_DATA_STREAM reset it)."""
         if self.streams_confirmed or self.commands.busy or not self.ever_heard:
+            return
+        if not self.ap.streams_by_default:
+            self._check_on_streams(counts, now)
             return
         if self._stream_ref is None or now - self._stream_ref[0] < 1.0:
             if self._stream_ref is None:
@@ -160,3 +178,26 @@ class SafetyMixin:
             self.events.append((now, f"streams re-sent: {still}"))
             for mid in still:
                 self._cmd(CMD_INTERVAL, (mid, -1), label=f"interval {mid}")
+
+    def _check_on_streams(self, counts: dict[int, int], now: float) -> None:
+        rates = dict(self.on_streams)
+        if self._stream_ref is None:
+            self._stream_ref = (now, counts)
+            return
+        t0, c0 = self._stream_ref
+        window = max(3.0, 2.5 / min(rates.values(), default=1.0))  # vehicle-time seconds
+        if now - t0 < window:
+            return
+        missing = [mid for mid, n in counts.items() if n - c0.get(mid, 0) < 1]
+        self._stream_ref = (now, counts)
+        if not missing:
+            self.streams_confirmed = True
+            self.events.append((now, "streams confirmed"))
+        elif self._stream_resends >= 5:
+            self.streams_confirmed = True  # preflight still waits for position and health
+            self.events.append((now, f"streams still missing after 5 re-sends: {missing}"))
+        else:
+            self._stream_resends += 1
+            self.events.append((now, f"streams asked again: {missing}"))
+            for mid in missing:
+                self._cmd(CMD_INTERVAL, (mid, 1e6 / rates[mid]), label=f"interval {mid}")

@@ -135,7 +135,7 @@ class Twins:
                 continue
             msgs = self.io.channels[s.index].traffic.msgs
             counts = {}
-            for mid in s.off_streams:
+            for mid in s.watched_streams:
                 cls = mavlink2.mavlink_map.get(mid)
                 entry = msgs.get(("rx", cls.msgname)) if cls is not None else None
                 counts[mid] = entry[0] if entry else 0

@@ -90,6 +90,7 @@ class VehicleSession(SafetyMixin):
         self._step_tries = 0
         self._waiting = False
         self._mode_bad_since: float | None = None
+        self._disarmed_since: float | None = None
         self._retry_at: float | None = None
         self._disarm_s = -math.inf
         self._hb_disarmed_s = -math.inf  # last HEARTBEAT that said disarmed
@@ -301,7 +302,7 @@ class VehicleSession(SafetyMixin):
             interval_us = 1e6 / rate_hz if rate_hz > 0 else -1
             self._cmd(CMD_INTERVAL, (msg_id, interval_us), label=f"interval {msg_id}")
         self._cmd(CMD_REQUEST, (mavlink2.MAVLINK_MSG_ID_HOME_POSITION,), label="home")
-        self.streams_confirmed = not self.off_streams
+        self.streams_confirmed = not self.watched_streams
         for name, value, ptype in self.ap.failsafe_params:
             self._params[name] = (value, ptype, -math.inf, 0)
 
@@ -385,8 +386,10 @@ class VehicleSession(SafetyMixin):
 
     def _takeoff_done(self, result: str, now: float) -> None:
         climbing = self.tel.landed_state in (mavlink2.MAV_LANDED_STATE_IN_AIR,
-                                             mavlink2.MAV_LANDED_STATE_TAKEOFF)
-        if result == "ACCEPTED" or (result == "TIMEOUT" and climbing):  # a late or lost ACK
+                                             mavlink2.MAV_LANDED_STATE_TAKEOFF) or (
+            self.tel.armed and self.tel.rel_alt_m > 0.5)
+        # a late or lost ACK; or (ArduPilot) FAILED for a resend the vehicle already flies
+        if result == "ACCEPTED" or (result in ("TIMEOUT", "FAILED") and climbing):
             self._enter(Phase.CLIMBING, now)
         else:
             self._retry_step("takeoff", result, now)
@@ -424,7 +427,15 @@ class VehicleSession(SafetyMixin):
 
     def _step_ready(self, now: float) -> None:
         """Back into the flight mode (OFFBOARD / GUIDED) when a failsafe took the vehicle out
-        of it while flying the rounds."""
+        of it while flying the rounds; a vehicle that disarmed (a failsafe landed it, e.g.
+        ArduPilot's GCS failsafe while this server stalled) is out of the mission."""
+        if self.tel.armed:
+            self._disarmed_since = None
+        elif self._disarmed_since is None:
+            self._disarmed_since = now
+        elif now - self._disarmed_since > self.cfg.lead_s:
+            self._fail(f"disarmed in {self.ap.mode_name(self.tel.mode)} (failsafe)", now)
+            return
         if self.tel.mode == self.ap.flight:
             self._mode_bad_since = None
             return
