@@ -172,7 +172,7 @@ def test_killed_server_is_answered_by_ardupilot_gcs_failsafe(tmp_path):
     emu = subprocess.Popen(
         [sys.executable, "-m", "mavswarm", "emulate", "--autopilot", "ardupilot",
          "--count", str(n), "--tcp-base-port", str(tcp), "--control-port", str(ctl),
-         "--speed-factor", "3", "--origin", f"{o['lat_deg']},{o['lon_deg']},{o['alt_m']}",
+         "--speed-factor", "3", f"--origin={o['lat_deg']},{o['lon_deg']},{o['alt_m']}",
          "--spacing", "8", "--udpin", "--listen-base-port", str(free_ports(1)[0])],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     server = None
