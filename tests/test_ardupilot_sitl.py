@@ -1,4 +1,4 @@
-"""Real ArduCopter SITL: two instances flown by the twin server, then a SIGINT-free landing.
+"""Real ArduCopter SITL: two instances fly the mission with the twin server and land.
 
 Skipped unless an ArduCopter SITL binary is present: `$MAVSWARM_ARDUCOPTER`, or
 /work/peers/ardupilot/build/sitl/bin/arducopter (how to build it: docs/twin.md, "Against
