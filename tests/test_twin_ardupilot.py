@@ -225,3 +225,70 @@ def _try_control(port: int) -> bool:
         return _control(port, "ping").startswith("ok")
     except OSError:
         return False
+
+
+def _ap_mission(n: int, **extra) -> dict:
+    from tests.test_twin_faults import mission_dict
+
+    data = mission_dict(n, **extra)
+    data["vehicles"] = {"emulate": {"speed_factor": 20.0, "autopilot": "ardupilot"}}
+    return data
+
+
+@pytest.mark.timeout(180)
+def test_sigint_mid_mission_lands_every_ardupilot_vehicle(tmp_path):
+    """Issue 7's rules for ArduPilot: Ctrl-C in the rounds lands all (DO_SET_MODE LAND),
+    each confirmed landed and disarmed, exit 130, stop reason says so."""
+    from tests.test_twin_faults import data_rows
+
+    mfile = tmp_path / "m.yaml"
+    mfile.write_text(yaml.safe_dump(_ap_mission(3, rounds=5000)))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "mavswarm", "run", str(mfile), "--out",
+                             str(out), "--quiet"], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while data_rows(out) < 4 and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.1)
+        assert data_rows(out) >= 4, proc.stderr.read().decode() if proc.poll() else "slow"
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=90) == 130
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stdout.close()
+        proc.stderr.close()
+    s = summary(out)
+    assert s["result"]["stop_reason"] == "interrupted (SIGINT)"
+    assert s["end_states"] == {"landed": 3}
+    for v in s["vehicles"]:
+        assert "land: ACCEPTED" in v["commands"] and "hold: ACCEPTED" not in v["commands"]
+
+
+@pytest.mark.timeout(240)
+def test_ardupilot_lost_vehicles_honest_fraction_and_end_states(tmp_path):
+    """Two of three ArduCopters go silent at round 2; the swarm flies on with one; vehicle 1
+    comes back after landing began and is landed, vehicle 2 never does: unreachable, exit 3;
+    `within` and the stop criterion count the whole swarm."""
+    def kill(t: int, fleet) -> None:
+        if t == 2:
+            fleet.kill(1)
+            fleet.kill(2)
+
+    def revive_later(fleet) -> None:
+        fleet.revive(1)
+
+    data = _ap_mission(3, rounds=12, metrics={"stop_at_fraction": True, "fraction": 0.5})
+    data["flight"]["min_live_fraction"] = 0.3
+    code = run_mission(parse_mission(data), tmp_path, progress=False,
+                       options=TwinOptions(land_wait_s=40.0, on_round=kill,
+                                           on_land=revive_later))
+    s = summary(tmp_path)
+    assert code == 3, s["message"]
+    assert [v["end_state"] for v in s["vehicles"]] == ["landed", "landed", "unreachable"]
+    assert s["not_down"] == [2] and s["lost_ever"] == 2 and s["lost_at_end"] == 1
+    final = s["result"]["final"]
+    assert final["live"] == 1 and final["within"] <= 1 / 3 + 1e-9
+    assert s["result"]["stop_reason"] == "round limit"
