@@ -98,6 +98,7 @@ class VehicleSession(SafetyMixin):
         self._land_s = math.inf  # when landing started
         self._land_push_s = -math.inf
         self._preflight_ok = False
+        self._home_seen = False
         self._stream_ref: tuple[float, dict[int, int]] | None = None
         self._stream_resends = 0
         self._params: dict[str, tuple[float, int, float, int]] = {}  # name: value, type, sent, n
@@ -149,8 +150,8 @@ class VehicleSession(SafetyMixin):
         t.speed_m_s = math.hypot(msg.vx, msg.vy) * 0.01
         t.pos_boot_ms = t.last_boot_ms = msg.time_boot_ms
         t.pos_bytes = len(msg.get_msgbuf())
-        if math.isnan(t.home_alt_m):
-            t.home_alt_m = t.alt_m - t.rel_alt_m
+        if not self._home_seen:  # until HOME_POSITION says: ArduPilot sends zeros before
+            t.home_alt_m = t.alt_m - t.rel_alt_m  # its GPS fix, so keep this up to date
         if self._waiting and self.arrived_boot_ms is None and self._at_target(msg.time_boot_ms):
             self.arrived_boot_ms = msg.time_boot_ms
             if self.cfg.virtual_sensor:
@@ -175,6 +176,7 @@ class VehicleSession(SafetyMixin):
 
     def _on_home(self, msg, now: float) -> None:
         self.tel.home_alt_m = msg.altitude * 1e-3
+        self._home_seen = True
 
     def _on_ext_state(self, msg, now: float) -> None:
         self.tel.landed_state = msg.landed_state
