@@ -20,20 +20,10 @@ from mavswarm.mission import parse_mission
 from mavswarm.twin.server import TwinOptions, run_mission
 from sim_backend.fleet import Fleet, FleetConfig
 from tests.test_twin_live import rounds_csv, small_mission, summary
+from tests.test_twin_px4_layout import free_ports
 
 ROOT = Path(__file__).resolve().parents[1]
 COPTER_LAND, COPTER_GUIDED = 9, 4
-
-
-def free_ports(k: int, kind: int = socket.SOCK_DGRAM) -> list[int]:
-    socks = [socket.socket(socket.AF_INET, kind) for _ in range(k)]
-    try:
-        for s in socks:
-            s.bind(("127.0.0.1", 0))
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 def _events(s: dict, i: int) -> list[str]:
@@ -128,6 +118,7 @@ def test_px4_and_ardupilot_fly_one_mission(tmp_path):
     assert s["end_states"] == {"landed": 4}
     assert [_events(s, i)[0] for i in range(4)] == ["connected (px4)"] * 2 + [
         "connected (ardupilot)"] * 2
+    assert [x["autopilot"] for x in s["vehicles"]] == ["px4"] * 2 + ["ardupilot"] * 2
     assert all("offboard" in _events(s, i) for i in (0, 1))
     assert all("guided" in _events(s, i) for i in (2, 3))
     v = s["vehicles"]
@@ -157,9 +148,9 @@ def test_killed_server_is_answered_by_ardupilot_gcs_failsafe(tmp_path):
     server in flight (no landing from it): the GCS failsafe the server configured lands and
     disarms every vehicle ~FS_GCS_TIMEOUT (5 s) after its last heartbeat."""
     n = 2
-    tcp = free_ports(1, socket.SOCK_STREAM)[0]
+    tcp = free_ports(1)[0]
     while not all(_port_free(tcp + 10 * i) for i in range(n)):
-        tcp = free_ports(1, socket.SOCK_STREAM)[0]
+        tcp = free_ports(1)[0]
     ctl = free_ports(1)[0]
     data = yaml.safe_load((ROOT / "missions" / "ardupilot_sitl.yaml").read_text())
     data["agents"]["count"] = n

@@ -35,6 +35,7 @@ def vehicle_story(ctx: _Context) -> list[dict]:
         traffic = ch.traffic if ch is not None else Traffic()
         out.append({
             "index": s.index, "sysid": s.sysid, "url": ctx.urls[s.index] if ctx.urls else None,
+            "autopilot": s.ap.name if s.ever_heard else None,
             "phase": s.phase.value, "end_state": ctx.end_states.get(s.index, s.end_state()),
             "lost": s.lost, "failure": s.failure or None,
             "events": [{"t_s": t - ctx.t0, "round": _round_at(starts, t), "event": e}
