@@ -171,7 +171,7 @@ class EmulateSpec:
     `ready_delay_s` simulated seconds after boot)."""
 
     speed_factor: float = 20.0
-    lockstep: bool = False
+    lockstep: bool = True  # client-coupled: rounds as fast as the CPU allows
     physics_hz: float = 50.0
     gps_noise_m: float = 0.0
     autopilot: str = "px4"
@@ -259,9 +259,6 @@ class Mission:
         if self.scheme.k is not None:
             _check(self.scheme.k < max(self.agents.count, 2), "scheme.k", self.scheme.k,
                    f"must be < agents.count ({self.agents.count})")
-        if self.scheme.kind == "d2d" and self.scheme.budget_per_round is not None:
-            _check(self.agents.count <= 400, "scheme.budget_per_round",
-                   self.scheme.budget_per_round, "is supported for d2d up to 400 agents")
         self._check_memory()
         if self.gcs_forward is not None:
             _check_url("gcs_forward", self.gcs_forward)

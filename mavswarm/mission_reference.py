@@ -80,12 +80,15 @@ KEYS: dict[str, Doc] = {
     "scheme.k": _d("bs inquiries per agent per round; null = every other agent",
                    "null or 1 .. agents.count - 1", (0, 50)),
     "scheme.budget_per_round": _d("per-round cap on transmissions: bs lowers K, dt serves at "
-                                  "most cap/2 agents, d2d serves cap/2 inquiries (d2d: up to "
-                                  "400 agents); null = none", "null or >= 0", (-1,)),
+                                  "most cap/(2 retries) agents, d2d serves cap/2 inquiries; null "
+                                  "= none", "null or >= 0", (-1,)),
     "scheme.budget_total": _d("total transmissions of a run: it stops when its next round "
                               "would exceed this; null = none", "null or >= 0", (-1,)),
     "scheme.channel.loss": _d("probability that one transmission is lost (still spent)",
                               "0 .. 1", (-0.1, 1.5)),
+    "scheme.channel.retries": _d("dt only: tries per leg (uplink report, downlink move) within "
+                                 "a round, each a transmission; a leg is lost if all fail "
+                                 "(p = loss^retries)", "1 .. 16", (0, 17, 2.5)),
     "scheme.params": _d("a plug-in scheme's own parameters (a mapping, validated by the "
                         "scheme; see docs/schemes.md); null for d2d / bs / dt",
                         "null or a mapping"),
@@ -129,8 +132,11 @@ KEYS: dict[str, Doc] = {
                                 "confirmed landed and disarmed", "0 < t <= 3600", (0, 4000)),
     "vehicles.emulate": _d("fly the embedded PX4-like emulator, one vehicle per agent on "
                            "loopback (the default); give either `emulate` or `connect`"),
-    "vehicles.emulate.speed_factor": _d("emulator: simulated seconds per wall second", GT0),
-    "vehicles.emulate.lockstep": _d("emulator: run as fast as the CPU allows",
+    "vehicles.emulate.speed_factor": _d("emulator: simulated seconds per wall second (real-time "
+                                        "mode, lockstep: false)", GT0),
+    "vehicles.emulate.lockstep": _d("emulator: client-coupled lockstep, simulated time jumps "
+                                    "through each round as the physics needs (rounds bounded "
+                                    "by CPU, not flight); false: real time x speed_factor",
                                     "true | false", ("fast",)),
     "vehicles.emulate.physics_hz": _d("emulator: physics steps per simulated second", GT0),
     "vehicles.emulate.gps_noise_m": _d("emulator: GPS position noise sigma", GE0),

@@ -34,7 +34,7 @@ scheme:
   k: 1                  # bs inquiries per agent per round (null = all others)
   budget_per_round: null
   budget_total: null
-  channel: {loss: 0.0, d2d_edge_loss: null}   # per-transmission loss probability
+  channel: {loss: 0.0, d2d_edge_loss: null, retries: 1}   # per-transmission loss; dt tries per leg
   params: null          # a plug-in scheme's own parameters (docs/schemes.md)
 
 metrics:
@@ -58,7 +58,7 @@ flight:                  # live flights only
   land_timeout_s: 120.0  # landing is retried until every vehicle is confirmed down, this long
 
 vehicles:
-  emulate: {speed_factor: 20.0, lockstep: false, physics_hz: 50.0, gps_noise_m: 0.0,
+  emulate: {speed_factor: 20.0, lockstep: true, physics_hz: 50.0, gps_noise_m: 0.0,
             autopilot: px4, ready_delay_s: 2.0}   # autopilot: px4 | ardupilot
   # connect: ["udpin:127.0.0.1:14540", ...]   # real autopilots instead (see missions/px4_sitl.yaml)
 

@@ -6,10 +6,18 @@
 
 Time: simulated time advances in physics steps of 1/physics_hz; at `speed_factor` F it runs F
 times faster than the wall clock (falling behind gracefully when the CPU is short), with
-`lockstep=True` as fast as the CPU allows. Loss timeouts (COM_OF_LOSS_T, COM_DL_LOSS_T) run on
-wall-clock time, as PX4's rcS scales them by the speed factor: sim time / F in real-time mode,
-the wall clock in lockstep. A heartbeat also goes out at least once per wall second whatever the
-speed (MAVSDK times out after 3 s without one), e.g. in lockstep with a large slow fleet.
+`lockstep=True` as fast as the CPU allows. With `coupled=True` too (the client-coupled
+lockstep of the twin server's embedded fleet) simulated time stands still until something
+needs it: for one round, when the client calls `advance_round()` after sending its setpoints
+(or sends `ADVANCE` to `control_endpoint()` from `host:control_port`), it jumps as far as the
+physics needs (`Engine.advance`: until every vehicle arrived and its position and sensor
+streams fell due once); between rounds, while a vehicle climbs or lands, it runs at up to
+FREE_SPEED times the wall clock. Telemetry inside a jump is coalesced, a HEARTBEAT announces
+each mode or arming change at once, and heartbeats keep going every KEEPALIVE_S while time
+stands still. Loss timeouts (COM_OF_LOSS_T, COM_DL_LOSS_T) run on wall-clock time, as PX4's rcS
+scales them by the speed factor: sim time / F in real-time mode, the wall clock in lockstep.
+A heartbeat also goes out at least once per wall second whatever the speed (MAVSDK times out
+after 3 s without one), e.g. in lockstep with a large slow fleet.
 
 Destinations: with a send port (PX4 layout) a vehicle sends there until the first valid MAVLink
 message arrives, then locks onto that sender for good, as a PX4 UDP link does; in udpin mode
@@ -43,14 +51,21 @@ from collections.abc import Callable
 
 import numpy as np
 
+from mavswarm.geodesy import neu_to_geodetic
 from sim_backend.config import FleetConfig
 from sim_backend.engine import Engine
-from sim_backend.geo import neu_to_geodetic
 
 __all__ = ["Fleet", "FleetConfig"]
 _RX_BURST = 256
 _MIN_SLEEP_S = 0.001
 _TCP_QUEUE_MAX = 1 << 20  # bytes queued for a slow TCP client before frames are dropped
+ADVANCE = b"ADVANCE"  # the coupled lockstep's round request on the control socket
+KEEPALIVE_S = 0.75  # coupled fleet, time standing still: heartbeats this often (wall)
+# coupled fleet, busy between rounds (climbing, landing): simulated time runs up to this many
+# times the wall clock, and each vehicle's coalesced telemetry goes out about every
+# max(0.05 s, N / FREE_MSGS_S) wall seconds (so a thousand vehicles do not flood the client)
+FREE_SPEED = 100.0
+FREE_MSGS_S = 1000.0
 
 
 class Fleet:
@@ -83,6 +98,9 @@ class Fleet:
         self._tcp_client: dict[int, socket.socket] = {}
         self._tcp_out: dict[int, bytearray] = {}
         self._tcp_endpoints: dict[int, tuple[str, int]] = {}
+        self._control: socket.socket | None = None
+        self.control_rejected = 0
+        self._stall_s = 0.0
 
     # ----- lifecycle -------------------------------------------------------------------------
     def start(self) -> Fleet:
@@ -107,6 +125,10 @@ class Fleet:
                 t.listen(4)
                 t.setblocking(False)
                 self._tcp_endpoints[i] = t.getsockname()[:2]
+            if self.cfg.coupled:
+                self._control = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                self._control.bind((self.cfg.bind_address(), 0))
+                self._control.setblocking(False)
         except OSError as exc:
             self._close_sockets()
             raise OSError(f"cannot bind vehicle socket on {self.cfg.bind_address()}: {exc}") \
@@ -139,6 +161,8 @@ class Fleet:
     def _close_sockets(self) -> None:
         for s in [*self._socks, *self._tcp_listen.values(), *self._tcp_client.values()]:
             s.close()
+        if self._control is not None:
+            self._control.close()
 
     def _run_thread(self) -> None:
         loop = asyncio.new_event_loop()
@@ -158,20 +182,29 @@ class Fleet:
             loop.add_reader(s.fileno(), self._on_readable, i)
         for i, t in self._tcp_listen.items():
             loop.add_reader(t.fileno(), self._on_accept, i)
+        if self._control is not None:
+            loop.add_reader(self._control.fileno(), self._on_control)
         try:
             self._wall0 = time.monotonic()
             self._ready.set()
-            await (self._run_lockstep() if self.cfg.lockstep else self._run_realtime())
+            if self.cfg.coupled:
+                await self._run_coupled()
+            elif self.cfg.lockstep:
+                await self._run_lockstep()
+            else:
+                await self._run_realtime()
         finally:
             for s in [*self._socks, *self._tcp_listen.values()]:
                 loop.remove_reader(s.fileno())
             for i in list(self._tcp_client):
                 self._tcp_close(i)
+            if self._control is not None:
+                loop.remove_reader(self._control.fileno())
 
     # ----- clocks ----------------------------------------------------------------------------
     def _loss_now(self) -> float:
-        if self.cfg.lockstep:
-            return time.monotonic() - self._wall0
+        if self.cfg.lockstep:  # a coupled fleet's own stalls (no CPU) are not the client's
+            return time.monotonic() - self._wall0 - self._stall_s
         return self.engine.now_s / self.cfg.speed_factor
 
     async def _run_realtime(self) -> None:
@@ -193,6 +226,68 @@ class Fleet:
         while not self._stop.is_set():
             self._tick(time.monotonic() - self._wall0)
             await asyncio.sleep(0)
+
+    async def _run_coupled(self) -> None:
+        eng = self.engine
+        self._jump(eng.round_until_s())  # publish the initial state once
+        emit_s = max(0.05, self.cfg.count / FREE_MSGS_S)
+        last = time.monotonic()
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now - last > 0.5 + emit_s:  # this process got no CPU for a while
+                self._stall_s += now - last
+            last = now
+            if eng.busy().any():  # climbing or landing: paced, coalesced
+                self._jump(None, max_s=FREE_SPEED * emit_s)
+                await asyncio.sleep(emit_s)
+                continue
+            eng.can_send = self._sendable()
+            for i, gram in eng.keepalive(time.monotonic() - self._wall0, KEEPALIVE_S):
+                self._send(i, gram)
+            await asyncio.sleep(0.005)
+
+    def _jump(self, until_s: float | None, max_s: float = 5.0) -> float:
+        eng = self.engine
+        eng.can_send = self._sendable()
+        for i, gram in eng.advance(self._loss_now(), time.monotonic() - self._wall0, until_s,
+                                   max_s):
+            self._send(i, gram)
+        return eng.now_s
+
+    def advance_round(self) -> float:
+        """Coupled lockstep: read what the client sent (its setpoints), then jump until every
+        vehicle arrived and reported its position and reading once; returns the sim time."""
+        return self._call(self._round)
+
+    def _round(self) -> float:
+        for i in range(self.cfg.count):
+            self._on_readable(i)
+        return self._jump(self.engine.round_until_s())
+
+    def control_endpoint(self) -> tuple[str, int] | None:
+        """(host, port) of the coupled fleet's control socket (ADVANCE requests)."""
+        return None if self._control is None else self._control.getsockname()[:2]
+
+    def _on_control(self) -> None:
+        """ADVANCE from the client's control port: one round's jump (anything else is
+        counted and ignored)."""
+        want = (self.cfg.host, self.cfg.control_port)
+        for _ in range(_RX_BURST):
+            try:
+                data, addr = self._control.recvfrom(64)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            if data == ADVANCE and (self.cfg.control_port is None or addr == want):
+                self._round()
+            else:
+                self.control_rejected += 1
+
+    @property
+    def coupled(self) -> bool:
+        """True for the client-coupled lockstep."""
+        return self.cfg.coupled
 
     def _tick(self, wall_now: float | None) -> None:
         eng = self.engine
@@ -331,7 +426,11 @@ class Fleet:
         if self._silenced(i) or self._dropped(i):
             self._faults[i]["rx_dropped_fault"] += 1
             return
+        a = self.engine.arrays
+        word = (int(a.base_mode[i]), int(a.custom_mode[i]))
         replies, good = self.engine.receive(i, data, self._loss_now())
+        if self.cfg.coupled and word != (int(a.base_mode[i]), int(a.custom_mode[i])):
+            replies.append(self.engine.heartbeat(i))  # time may stand still: say it now
         if self.cfg.signing_key is not None:
             good = self.engine.links[i].last_signed  # only signed frames may move the link
         if good and not self.cfg.peer_only and (self._udpin[i] or not self._locked[i]):
