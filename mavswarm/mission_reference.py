@@ -142,7 +142,8 @@ KEYS: dict[str, Doc] = {
     "vehicles.emulate.gps_noise_m": _d("emulator: GPS position noise sigma", GE0),
     "vehicles.emulate.autopilot": _d("emulator: the autopilot the vehicles behave as: `px4` "
                                      "or `ardupilot` (ArduCopter's identity, modes, GUIDED, "
-                                     "no stream until asked)", "px4 | ardupilot",
+                                     "no stream until asked; runs in real time at "
+                                     "speed_factor: lockstep is PX4's)", "px4 | ardupilot",
                                      ("inav",)),
     "vehicles.emulate.ready_delay_s": _d("emulator, ardupilot: simulated seconds from boot "
                                          "until ready to arm (ArduCopter SITL: ~41 s)",

@@ -97,12 +97,12 @@ def start_fleet(mission: Mission, signing_key: bytes | None,
         rates, chem_hz = {}, 0.0
     socks = _server_sockets(n)
     ports = [s.getsockname()[1] for s in socks]
-    control = LockstepControl() if em.lockstep else None
+    control = LockstepControl() if em.coupled else None
     cfg = FleetConfig(
         count=n, host="127.0.0.1", listen_ports=[0] * n, send_ports=ports, peer_only=True,
         sysids=sysids,
         origin=(o.lat_deg, o.lon_deg, o.alt_m), homes_ne_m=homes[:, ::-1].copy(),
-        speed_factor=em.speed_factor, lockstep=em.lockstep, coupled=em.lockstep,
+        speed_factor=em.speed_factor, lockstep=em.coupled, coupled=em.coupled,
         physics_hz=em.physics_hz,
         spill_ne_m=(mission.spill.y_m, mission.spill.x_m), plume=mission.sensor.plume,
         sigma_m=mission.sensor.sigma_m, sensor_rate_hz=chem_hz, gps_noise_m=em.gps_noise_m,

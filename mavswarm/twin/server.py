@@ -134,7 +134,7 @@ def telemetry_rate_hz(mission: Mission, opts: TwinOptions) -> float:
     if opts.telemetry_hz is not None:
         return opts.telemetry_hz
     em = mission.vehicles.emulate
-    if em is None or em.lockstep:
+    if em is None or em.coupled:
         return 5.0
     per_hz = 2 * mission.agents.count * em.speed_factor  # position + reading, wall msgs/s per Hz
     return max(0.5, min(5.0, TELEMETRY_BUDGET_MSGS_S / per_hz))
