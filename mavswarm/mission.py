@@ -181,6 +181,9 @@ class EmulateSpec:
         _check(self.autopilot in ("px4", "ardupilot"), "vehicles.emulate.autopilot",
                self.autopilot, "must be 'px4' or 'ardupilot'")
         within("vehicles.emulate.ready_delay_s", self.ready_delay_s, 0, 3600)
+        within("vehicles.emulate.speed_factor", self.speed_factor, 0, 1000, lo_open=True)
+        within("vehicles.emulate.physics_hz", self.physics_hz, 0, 1000, lo_open=True)
+        within("vehicles.emulate.gps_noise_m", self.gps_noise_m, 0, 1000)
 
     @property
     def coupled(self) -> bool:
@@ -188,9 +191,6 @@ class EmulateSpec:
         simulated time to pass before it is ready and streams, so it runs in real time at
         `speed_factor`)."""
         return self.lockstep and self.autopilot == "px4"
-        within("vehicles.emulate.speed_factor", self.speed_factor, 0, 1000, lo_open=True)
-        within("vehicles.emulate.physics_hz", self.physics_hz, 0, 1000, lo_open=True)
-        within("vehicles.emulate.gps_noise_m", self.gps_noise_m, 0, 1000)
 
 
 @dataclass(frozen=True)
