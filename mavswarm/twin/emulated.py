@@ -97,21 +97,24 @@ def start_fleet(mission: Mission, signing_key: bytes | None,
     known = set(DEFAULT_RATES_HZ)
     rates = {mid: hz for mid, hz in streams if mid in known}
     chem_hz = rates.pop(251, 1.0)
-    if em.lockstep:  # coalesced per jump: slow what the rounds do not read (vehicle time)
+    if em.autopilot == "ardupilot":  # streams nothing until the sessions ask
+        rates, chem_hz = {}, 0.0
+    elif em.coupled:  # coalesced per jump: slow what the rounds do not read (vehicle time)
         rates.update(LOCKSTEP_RATES_HZ)
     socks = _server_sockets(n)
     ports = [s.getsockname()[1] for s in socks]
-    control = LockstepControl() if em.lockstep else None
+    control = LockstepControl() if em.coupled else None
     cfg = FleetConfig(
         count=n, host="127.0.0.1", listen_ports=[0] * n, send_ports=ports, peer_only=True,
         sysids=sysids,
         origin=(o.lat_deg, o.lon_deg, o.alt_m), homes_ne_m=homes[:, ::-1].copy(),
-        speed_factor=em.speed_factor, lockstep=em.lockstep, coupled=em.lockstep,
+        speed_factor=em.speed_factor, lockstep=em.coupled, coupled=em.coupled,
         physics_hz=em.physics_hz,
         spill_ne_m=(mission.spill.y_m, mission.spill.x_m), plume=mission.sensor.plume,
         sigma_m=mission.sensor.sigma_m, sensor_rate_hz=chem_hz, gps_noise_m=em.gps_noise_m,
         seed=mission.seed, signing_key=signing_key, stream_rates_hz=rates,
-        control_port=control.port if control is not None else None)
+        control_port=control.port if control is not None else None,
+        autopilot=em.autopilot, ready_delay_s=em.ready_delay_s)
     fleet = Fleet(cfg) if in_process else ProcessFleet(cfg)
     try:
         fleet.start()

@@ -190,7 +190,7 @@ class FleetRound:
         for s in self.sessions:
             if s.streams_confirmed or s.phase is not Phase.PREFLIGHT:
                 continue
-            s.check_streams(self.stream_counts(s.index, s.off_streams), now)
+            s.check_streams(self.stream_counts(s.index, s.watched_streams), now)
 
     # ---- the round ----------------------------------------------------------------------
     def begin_round(self, targets_m: np.ndarray | None, move: np.ndarray | None,

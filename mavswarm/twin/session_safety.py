@@ -22,11 +22,7 @@ from mavswarm.twin.vehicle_state import (
     CMD_INTERVAL,
     CMD_LAND,
     CMD_REQUEST,
-    CMD_SET_MODE,
-    MODE_FLAGS,
     ON_GROUND,
-    PX4_HOLD,
-    PX4_LAND,
     Phase,
 )
 
@@ -74,8 +70,8 @@ class SafetyMixin:
             return
         self._enter(Phase.LANDING, now)
         self.events.append((now, "landing"))
-        if not self.lost and self.tel.mode != PX4_LAND:
-            self.commands.push(CMD_SET_MODE, (MODE_FLAGS, *PX4_HOLD), label="hold")
+        if not self.lost and self.ap.hold_before_land and self.tel.mode != self.ap.land:
+            self._set_mode(self.ap.hold, "hold")
         self._push_land(now)
 
     @property
@@ -103,8 +99,12 @@ class SafetyMixin:
         return "unreachable" if self.lost else "airborne"
 
     def _push_land(self, now: float) -> None:
+        """NAV_LAND (PX4) or DO_SET_MODE LAND (ArduPilot), as the table says."""
         self._land_push_s = now
-        self.commands.push(CMD_LAND, (), label="land")
+        if self.ap.land_by_mode:
+            self._set_mode(self.ap.land, "land")
+        else:
+            self._cmd(CMD_LAND, (), label="land")
 
     def _step_landing(self, now: float) -> None:
         """Retry until confirmed down: NAV_LAND while not on the ground, DISARM once it is,
@@ -119,25 +119,45 @@ class SafetyMixin:
         on_ground = t.landed_state == ON_GROUND and self._ground_s >= self._land_s
         self._land_push_s = now
         if on_ground and t.armed:
-            self.commands.push(CMD_ARM, (0,), label="disarm")
+            self._cmd(CMD_ARM, (0,), label="disarm")
         elif not t.armed and self._hb_disarmed_s >= self._land_s:
-            self.commands.push(CMD_REQUEST, (mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,),
-                               label="landed state")
-        elif t.mode != PX4_LAND or self.commands.log[-1:] and self.commands.log[-1].label \
+            self._cmd(CMD_REQUEST, (mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,),
+                      label="landed state")
+        elif t.mode != self.ap.land or self.commands.log[-1:] and self.commands.log[-1].label \
                 == "land" and self.commands.log[-1].result != "ACCEPTED":
             self._push_land(now)
 
     @property
     def off_streams(self) -> tuple[int, ...]:
-        """Message ids this session turns off on its link."""
+        """Message ids this session turns off on its link (none where nothing flows unasked)."""
+        if not self.ap.streams_by_default:
+            return ()
         return tuple(mid for mid, hz in self.cfg.streams if hz <= 0)
+
+    @property
+    def on_streams(self) -> tuple[tuple[int, float], ...]:
+        """(message id, Hz) this session asks for."""
+        return tuple((mid, hz) for mid, hz in self.cfg.streams if hz > 0)
+
+    @property
+    def watched_streams(self) -> tuple[int, ...]:
+        """Message ids whose counts `check_streams` needs: the streams turned off (PX4), or
+        the streams asked for where nothing flows unasked (ArduPilot)."""
+        if self.ap.streams_by_default:
+            return self.off_streams
+        return tuple(mid for mid, _ in self.on_streams)
 
     def check_streams(self, counts: dict[int, int], now: float) -> None:
         """Confirm the stream plan took effect: `counts` are the frames received so far of
-        each stream turned off. Streams still arriving after their SET_MESSAGE_INTERVAL are
-        asked again (up to 3 times); arming waits for this (PX4's firehose before the plan
-        takes effect is what starves a loaded server of ACKs)."""
+        each watched stream. PX4: streams still arriving after their SET_MESSAGE_INTERVAL
+        are asked again (up to 3 times); arming waits for this (PX4's firehose before the
+        plan takes effect is what starves a loaded server of ACKs). ArduPilot: a stream
+        asked for that does not arrive is asked again (a lost request, or another client's
+        REQUEST_DATA_STREAM reset it)."""
         if self.streams_confirmed or self.commands.busy or not self.ever_heard:
+            return
+        if not self.ap.streams_by_default:
+            self._check_on_streams(counts, now)
             return
         if self._stream_ref is None or now - self._stream_ref[0] < 1.0:
             if self._stream_ref is None:
@@ -157,4 +177,27 @@ class SafetyMixin:
             self._stream_resends += 1
             self.events.append((now, f"streams re-sent: {still}"))
             for mid in still:
-                self.commands.push(CMD_INTERVAL, (mid, -1), label=f"interval {mid}")
+                self._cmd(CMD_INTERVAL, (mid, -1), label=f"interval {mid}")
+
+    def _check_on_streams(self, counts: dict[int, int], now: float) -> None:
+        rates = dict(self.on_streams)
+        if self._stream_ref is None:
+            self._stream_ref = (now, counts)
+            return
+        t0, c0 = self._stream_ref
+        window = max(3.0, 2.5 / min(rates.values(), default=1.0))  # vehicle-time seconds
+        if now - t0 < window:
+            return
+        missing = [mid for mid, n in counts.items() if n - c0.get(mid, 0) < 1]
+        self._stream_ref = (now, counts)
+        if not missing:
+            self.streams_confirmed = True
+            self.events.append((now, "streams confirmed"))
+        elif self._stream_resends >= 5:
+            self.streams_confirmed = True  # preflight still waits for position and health
+            self.events.append((now, f"streams still missing after 5 re-sends: {missing}"))
+        else:
+            self._stream_resends += 1
+            self.events.append((now, f"streams asked again: {missing}"))
+            for mid in missing:
+                self._cmd(CMD_INTERVAL, (mid, 1e6 / rates[mid]), label=f"interval {mid}")

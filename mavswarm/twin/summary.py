@@ -76,6 +76,7 @@ def vehicle_story(sessions, channels, urls: list[str], starts: list[float], t0: 
         traffic = ch.traffic if ch is not None else Traffic()
         out.append({
             "index": s.index, "sysid": s.sysid, "url": urls[s.index] if urls else None,
+            "autopilot": s.ap.name if s.ever_heard else None,
             "phase": s.phase.value, "end_state": end_states.get(s.index, s.end_state()),
             "lost": s.lost, "failure": s.failure or None,
             "events": [{"t_s": t - t0, "round": _round_at(starts, t), "event": e}
