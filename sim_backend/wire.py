@@ -19,6 +19,7 @@ from collections import Counter
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavswarm.fastdecode import decode_datagram
 from mavswarm.signing import enable_signing
 
 try:  # pymavlink depends on fastcrc; keep a numpy fallback all the same
@@ -153,6 +154,11 @@ class Link:
             self._reset()
         self.last_signed = 0
         self.counts["rx_datagrams"] += 1
+        if not self.signed and not self.stream:
+            fast = decode_datagram(data)  # all well-formed and unsigned: no parser needed
+            if fast is not None:
+                self.counts["rx_messages"] += len(fast)
+                return fast
         try:
             msgs = self.mav.parse_buffer(data) or []
         except Exception:  # robust parsing should not raise; never let a packet crash us

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavswarm.fastdecode import BAD_CRC, NOT_FAST, decode_frame
 from mavswarm.signing import enable_signing
 
 RX = "rx"
@@ -123,6 +124,7 @@ class Link:
         self.expected_compid = expected_compid
         self.decode = None if signing_key is not None else decode  # signed: verify everything
         self.last_accepted = 0
+        self.unsigned = signing_key is None
         self.datagram = datagram
         self.traffic = traffic if traffic is not None else Traffic()
         self.shared = shared
@@ -183,6 +185,7 @@ class Link:
         n = len(data)
         i = 0
         decode = self.mav.decode
+        fast = self.unsigned  # a signed link verifies every frame's signature (pymavlink)
         while i < n:
             magic = data[i]
             if magic == 0xFD and i + 10 <= n:
@@ -210,8 +213,16 @@ class Link:
                 self._count_header(data, i, size, magic, msgid, owner)
                 i += size
                 continue
+            m = NOT_FAST
+            if fast and magic == 0xFD and not data[i + 2]:  # unsigned v2: the fast decoder
+                m = decode_frame(data, i, size, msgid)
+                if m is BAD_CRC:
+                    self._drop("bad_crc")
+                    i += size
+                    continue
             try:
-                m = decode(bytearray(data[i : i + size]))
+                if m is NOT_FAST:
+                    m = decode(bytearray(data[i : i + size]))
             except Exception as exc:  # MAVError and friends: bad CRC, signature, layout
                 self._drop(drop_kind(str(getattr(exc, "message", exc))))
                 i += size

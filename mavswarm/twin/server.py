@@ -13,6 +13,7 @@ closing line, and a vehicle not confirmed down makes the exit code non-zero.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import signal
 import sys
@@ -114,7 +115,23 @@ def run_mission(mission: Mission, out_dir: Path, progress: bool = True,
     Raises MissionError (nothing opened, nothing written) when its altitude layers exceed
     flight.max_alt_m."""
     mission.flight.check_layers(mission.agents.count)
-    return asyncio.run(_run(mission, Path(out_dir), progress, options or TwinOptions()))
+    with single_threaded_core():
+        return asyncio.run(_run(mission, Path(out_dir), progress, options or TwinOptions()))
+
+
+@contextlib.contextmanager
+def single_threaded_core():
+    """Run the core's compiled kernels on one thread (restored after): a live round is one run
+    of at most a few thousand agents, where waking numba's thread pool for every call costs
+    far more (~1 ms per kernel, more on a loaded machine) than the kernel itself."""
+    import numba
+
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)
 
 
 def layer_alt_m(mission: Mission, index: int) -> float:
