@@ -213,6 +213,11 @@ class Engine:
             a.update_landed()
             a.flight_s += steps * self.dt_s * a.bodies.armed
         t = self.now_s
+        b = a.bodies
+        # a vehicle that stopped on its position target is at rest, whatever speed its last
+        # macro step averaged (else every round would cost one more jump, and its telemetry)
+        rest = b.armed & ~b.use_vel & (np.abs(b.target_m - b.pos_m) <= 1e-6).all(axis=1)
+        b.vel_m_s[rest] = 0.0
         self._tick_vehicles(np.flatnonzero(self.wake_s <= t), t, loss_now_s, outbox)
         self._streams(t, wall_now_s, outbox)
         return self._flush(outbox)

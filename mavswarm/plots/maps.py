@@ -173,7 +173,9 @@ def animate(scene: Scene, folder: Path, stem: str = "animation", max_frames: int
 
     Each frame shows the round, the fraction within the arrival radius and the transmissions
     spent so far; a short tail shows where each agent came from. The map, labels and legend
-    are rendered once; each frame blits only the moving artists onto them.
+    are rendered once; each frame blits only the moving artists onto them, and the frame's
+    line of text is drawn by Pillow in the title's font and place (matplotlib's Agg text costs
+    ~30 ms per line, most of a frame).
     """
     plt = pyplot()
     fig = figure(COLUMN_IN, _height(scene, 2.9))
@@ -190,16 +192,18 @@ def animate(scene: Scene, folder: Path, stem: str = "animation", max_frames: int
     _legend_below(fig, ax)
     # the frame's state above the map, off the data
     text = ax.set_title("round 0", fontsize=7.5, color="0.1")
-    moving = [tails, dots, text]
+    moving = [tails, dots]
     fig.canvas.draw()  # lay out once with every artist, then freeze the layout
     fig.set_layout_engine("none")
     for a in moving:
         a.set_animated(True)
+    fig.set_dpi(dpi)
+    label = _FrameLabel(fig, text)
 
     def draw(t: int) -> None:
         dots.set_offsets(xy[t])
         tails.set_segments(list(np.swapaxes(xy[max(0, t - 5):t + 1], 0, 1)))
-        text.set_text(f"round {t}   within {scene.radius_m:g} m: {scene.within[t]:.0%}   "
+        label.text = (f"round {t}   within {scene.radius_m:g} m: {scene.within[t]:.0%}   "
                       f"transmissions: {int(round(scene.tx_cum[t])):,}")
 
     frames = [int(t) for t in frame_rounds(xy.shape[0] - 1, max_frames)]
@@ -210,7 +214,7 @@ def animate(scene: Scene, folder: Path, stem: str = "animation", max_frames: int
     with contextlib.ExitStack() as stack:
         for path, writer in writers:
             stack.enter_context(writer.saving(fig, str(path), dpi))
-        blit = _Blitter(fig, moving, dpi)
+        blit = _Blitter(fig, moving, dpi, label)
         for t in frames:
             draw(t)
             rgba, size = blit.frame()
@@ -220,12 +224,40 @@ def animate(scene: Scene, folder: Path, stem: str = "animation", max_frames: int
     return [p for p, _ in writers]
 
 
+class _FrameLabel:
+    """A line of text that changes every frame, drawn with Pillow where matplotlib laid out
+    `text` (same font file, size and colour, centred on it); `text` itself is hidden."""
+
+    def __init__(self, fig, text) -> None:
+        from matplotlib import colors, font_manager
+        from PIL import ImageFont
+
+        box = text.get_window_extent(fig.canvas.get_renderer())
+        self.xy = (0.5 * (box.x0 + box.x1), fig.bbox.height - box.y0)  # centre, bottom
+        size_px = text.get_fontsize() * fig.dpi / 72.0
+        self.font = ImageFont.truetype(font_manager.findfont(text.get_fontproperties()),
+                                       max(1, round(size_px)))
+        self.fill = tuple(round(255 * c) for c in colors.to_rgba(text.get_color()))
+        self.text = text.get_text()
+        text.set_visible(False)
+
+    def draw(self, rgba: np.ndarray) -> bytes:
+        """The RGBA frame `rgba` (H, W, 4) with the label on it, as bytes."""
+        from PIL import Image, ImageDraw
+
+        im = Image.fromarray(rgba, "RGBA")
+        ImageDraw.Draw(im).text(self.xy, self.text, font=self.font, fill=self.fill,
+                                anchor="md")
+        return im.tobytes()
+
+
 class _Blitter:
     """Frames of `fig` as RGBA bytes at `dpi`: everything but the moving artists rendered
-    once, the moving artists drawn onto a copy of that background for each frame."""
+    once, the moving artists drawn onto a copy of that background for each frame, then the
+    frame's label (if any)."""
 
-    def __init__(self, fig, moving: list, dpi: float) -> None:
-        self.fig, self.moving = fig, moving
+    def __init__(self, fig, moving: list, dpi: float, label: _FrameLabel | None = None) -> None:
+        self.fig, self.moving, self.label = fig, moving, label
         fig.set_dpi(dpi)
         fig.canvas.draw()  # animated artists are left out of a full draw
         self.background = fig.canvas.copy_from_bbox(fig.bbox)
@@ -236,7 +268,8 @@ class _Blitter:
         for a in self.moving:
             a.axes.draw_artist(a)
         buf = np.asarray(self.fig.canvas.buffer_rgba())
-        return buf.tobytes(), (buf.shape[1], buf.shape[0])
+        data = self.label.draw(buf) if self.label is not None else buf.tobytes()
+        return data, (buf.shape[1], buf.shape[0])
 
 
 class _PillowFrames(animation.PillowWriter):
