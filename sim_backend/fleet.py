@@ -65,6 +65,7 @@ KEEPALIVE_S = 0.75  # coupled fleet, time standing still: heartbeats this often 
 # times the wall clock, and each vehicle's coalesced telemetry goes out about every
 # max(0.05 s, N / FREE_MSGS_S) wall seconds (so a thousand vehicles do not flood the client)
 FREE_SPEED = 100.0
+REALTIME_CHUNK_S = 0.01  # real time x speed factor: the sockets are read at least this often
 FREE_MSGS_S = 1000.0
 
 
@@ -211,12 +212,16 @@ class Fleet:
         eng, f = self.engine, self.cfg.speed_factor
         wall0, sim0 = time.monotonic(), eng.now_s
         max_batch = max(1, int(0.5 * f / eng.dt_s))  # at most 0.5 s wall of catch-up
+        # ticks between two reads of the sockets: catching up must not leave the client's
+        # setpoints unread for seconds of simulated time (a CPU-short fleet at 20x did)
+        chunk = max(1, int(REALTIME_CHUNK_S * f / eng.dt_s))
         while not self._stop.is_set():
             target = sim0 + (time.monotonic() - wall0) * f
             todo = int((target - eng.now_s) / eng.dt_s)
             if todo > max_batch:  # CPU short: slow down instead of spiralling
                 wall0, sim0 = time.monotonic(), eng.now_s
                 todo = max_batch
+            todo = min(todo, chunk)
             for _ in range(todo):
                 self._tick(time.monotonic() - self._wall0)
             wait = wall0 + (eng.now_s + eng.dt_s - sim0) / f - time.monotonic()

@@ -176,3 +176,26 @@ def test_bs_and_d2d_fly_live_with_the_model_count_reported(tmp_path, scheme):
             pairs = (d <= scheme["radius_m"]) & present[:, None] & present[None, :]
             np.fill_diagonal(pairs, False)
             assert int(r["model_tx"]) == 2 * int(pairs.sum()) > 0
+
+
+@pytest.mark.timeout(180)
+def test_speed_factor_mode_rounds_take_the_flights_simulated_time(tmp_path):
+    """Real time x speed factor (lockstep: false), the emulator in its own process: every
+    round gets every report (DT's 2I), and a round lasts about the flight, in the vehicles'
+    simulated time: a <= 5 m move at 5 m/s plus a settled reading at 5 Hz is ~1.5 s. A fleet
+    short of CPU that caught up in long batches left the setpoints unread for up to 0.5 s
+    of wall time (10 s of simulated time at 20x), and rounds took 10-20 s of it."""
+    n = 3
+    m = small_mission(n=n, rounds=10, metrics={"stop_at_fraction": False},
+                      vehicles={"emulate": {"speed_factor": 20.0, "lockstep": False}})
+    assert not m.vehicles.emulate.coupled
+    assert run_mission(m, tmp_path, progress=False, options=FAST) == 0
+    rows = rounds_csv(tmp_path)
+    assert len(rows) == 11
+    for r in rows[1:]:
+        assert int(r["reports"]) == n and int(r["timed_out"]) == 0
+        assert int(r["decision_msgs"]) == int(r["model_tx"]) == 2 * n
+    sim = np.diff([float(r["vehicle_time_s"]) for r in rows[1:]])
+    assert np.all(sim > 0)
+    assert float(np.median(sim)) < 6.0, sim  # 1.5 s here at load 9; 16 s before the fix
+    assert summary(tmp_path)["end_states"] == {"landed": n}
