@@ -196,6 +196,7 @@ class Engine:
         k = max(1, int(round(JUMP_STEP_S / self.dt_s)))
         outbox: dict[int, list[bytes]] = {}
         a = self.arrays
+        landed0, armed0 = a.landed_state.copy(), a.bodies.armed.copy()
         while True:
             t_left = until - self.now_s
             if t_left <= 1e-9 and not self.busy().any():
@@ -218,6 +219,13 @@ class Engine:
         # macro step averaged (else every round would cost one more jump, and its telemetry)
         rest = b.armed & ~b.use_vel & (np.abs(b.target_m - b.pos_m) <= 1e-6).all(axis=1)
         b.vel_m_s[rest] = 0.0
+        # a touchdown or an auto-disarm inside the jump is told at once (time may stand still
+        # after it): EXTENDED_SYS_STATE and HEARTBEAT fall due now for those vehicles
+        for mid, changed in ((245, a.landed_state != landed0), (0, b.armed != armed0)):
+            col = a.stream_col.get(mid)
+            if col is not None and changed.any():
+                rows = changed & np.isfinite(a.interval_s[:, col])
+                a.next_due_s[rows, col] = np.minimum(a.next_due_s[rows, col], t)
         self._tick_vehicles(np.flatnonzero(self.wake_s <= t), t, loss_now_s, outbox)
         self._streams(t, wall_now_s, outbox)
         return self._flush(outbox)

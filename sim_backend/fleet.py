@@ -64,9 +64,12 @@ KEEPALIVE_S = 0.75  # coupled fleet, time standing still: heartbeats this often 
 # coupled fleet, busy between rounds (climbing, landing): simulated time runs up to this many
 # times the wall clock, and each vehicle's coalesced telemetry goes out about every
 # max(0.05 s, N / FREE_MSGS_S) wall seconds (so a thousand vehicles do not flood the client)
-FREE_SPEED = 100.0
-REALTIME_CHUNK_S = 0.01  # real time x speed factor: the sockets are read at least this often
+FREE_SPEED = 400.0
 FREE_MSGS_S = 1000.0
+# ... and each chunk jumps at most this many vehicle-seconds of simulated time (at least 5 s):
+# 20 s for 50 vehicles, 5 s from 200 on (a chunk's CPU grows with N x its length)
+FREE_CHUNK_VEHICLE_S = 1000.0
+REALTIME_CHUNK_S = 0.01  # real time x speed factor: the sockets are read at least this often
 
 
 class Fleet:
@@ -244,7 +247,8 @@ class Fleet:
             last = now
             busy = eng.busy().any()
             if busy:  # climbing or landing: paced, coalesced, at most 5 s of sim per chunk
-                self._jump(None, max_s=min(FREE_SPEED * emit_s, 5.0))
+                chunk_s = max(5.0, FREE_CHUNK_VEHICLE_S / self.cfg.count)
+                self._jump(None, max_s=min(FREE_SPEED * emit_s, chunk_s))
             eng.can_send = self._sendable()
             for i, gram in eng.keepalive(time.monotonic() - self._wall0, KEEPALIVE_S):
                 self._send(i, gram)
