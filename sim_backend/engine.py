@@ -36,6 +36,7 @@ JUMP_STEP_S = 0.1  # macro step of a lockstep jump (vehicle mode checks run this
 ROUND_STREAMS = (33, 251)  # a round's jump lasts until these fell due for every vehicle
 _TIMED_MODES = tuple(px4.custom_mode(*m) for m in (px4.TAKEOFF, px4.LAND, px4.RTL))
 _OFFBOARD = px4.custom_mode(*px4.OFFBOARD)
+_HOLD = px4.custom_mode(*px4.HOLD)
 
 
 def build_arrays(cfg: FleetConfig) -> FleetArrays:
@@ -239,8 +240,10 @@ class Engine:
         timed = (cm == _TIMED_MODES[0]) | (cm == _TIMED_MODES[1]) | (cm == _TIMED_MODES[2])
         falling = ~b.armed & (b.pos_m[:, 2] - b.ground_m > 1e-6)
         need = math.ceil(max(t_left, 0.0) / self.dt_s - 1e-9)
-        if (timed | (b.use_vel & b.armed) | falling).any():
+        if ((b.use_vel & b.armed) | falling).any():
             rest = k
+        elif timed.any():
+            rest = self._event_steps(k, timed)
         else:
             d = (b.target_m - b.pos_m)[b.armed]
             h = np.hypot(d[:, 0], d[:, 1]) / b.h_speed_m_s[b.armed]
@@ -250,6 +253,35 @@ class Engine:
             rest = math.ceil(t_rest / self.dt_s - 1e-9)
         room = max(1, math.floor(room_s / self.dt_s + 1e-9))
         return max(1, min(room, max(rest, need) if rest > 0 else max(need, 1)))
+
+    def _event_steps(self, k: int, timed: np.ndarray) -> int:
+        """Steps to the next mode event while vehicles take off or land (PX4 TAKEOFF / LAND,
+        everyone else in HOLD or OFFBOARD): the take-off altitude reached, a touchdown, a
+        disarm after touchdown, a vehicle timer; the straight-line kinematics is exact in
+        between, so a 100 m descent is a few dozen steps, not a thousand. Anything else
+        (RTL's phases, other modes) steps `k`."""
+        a, b, t = self.arrays, self.arrays.bodies, self.now_s
+        cm = a.custom_mode
+        takeoff, land = cm == _TIMED_MODES[0], cm == _TIMED_MODES[1]
+        calm = takeoff | land | (cm == _OFFBOARD) | (cm == _HOLD)
+        if (timed & ~(takeoff | land)).any() or (b.armed & ~calm).any():
+            return k
+        events = [np.inf]
+        dz = np.abs(b.target_m[takeoff, 2] - b.pos_m[takeoff, 2])  # HOLD below 0.05 m
+        events += ((dz - 0.04) / b.up_speed_m_s[takeoff]).tolist()
+        h = b.pos_m[:, 2] - b.ground_m
+        air = land & (h >= 0.05)
+        events += ((h[air] - 0.04) / b.down_speed_m_s[air]).tolist()
+        for i in np.flatnonzero(land & (h < 0.05)).tolist():  # down: disarm after the delay
+            v = self.vehicles[i]
+            if v.touchdown_s < math.inf:
+                events.append(v.touchdown_s + max(v.params["COM_DISARM_LAND"], 0.0) - t)
+        sleeping = (cm != _OFFBOARD) & np.isfinite(self.wake_s) & (self.wake_s > t)
+        events += (self.wake_s[sleeping] - t).tolist()
+        first = min(events)
+        if not math.isfinite(first) or first <= self.dt_s:
+            return k
+        return max(k, math.ceil(first / self.dt_s - 1e-9))
 
     def keepalive(self, wall_now_s: float, period_s: float = 1.0) -> list:
         """Heartbeats of vehicles silent for `period_s` wall seconds, without advancing time
