@@ -11,6 +11,7 @@ from pathlib import Path
 COLUMN_IN = 3.5  # one IEEE column
 DOUBLE_IN = 7.16  # both IEEE columns
 PNG_DPI = 300
+PNG_COMPRESS_LEVEL = 1
 FORMATS = ("png", "pdf")
 
 RC = {
@@ -112,8 +113,11 @@ def save(fig, folder: Path, stem: str) -> list[Path]:
     paths = []
     for ext in FORMATS:
         path = Path(folder) / f"{stem}.{ext}"
-        fig.savefig(path, dpi=PNG_DPI if ext == "png" else None,
-                    metadata={"Creator": "mavswarm"} if ext == "pdf" else None)
+        png = ext == "png"
+        fig.savefig(path, dpi=PNG_DPI if png else None,
+                    metadata={"Creator": "mavswarm"} if ext == "pdf" else None,
+                    # zlib level 1: a few % larger files, ~4x less time than the default 6
+                    pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL} if png else None)
         fig.set_layout_engine("none")  # laid out once: the next format reuses the positions
         paths.append(path)
     pyplot().close(fig)
