@@ -55,7 +55,7 @@ def live_rate(mission, telemetry_hz: float) -> dict:
         out = Path(tmp) / "run"
         t0 = time.perf_counter()
         code = run_mission(mission, out, progress=False,
-                           options=TwinOptions(telemetry_hz=telemetry_hz, land_wait_s=1.0,
+                           options=TwinOptions(telemetry_hz=telemetry_hz, land_wait_s=60.0,
                                                startup_timeout_s=600.0))
         total = time.perf_counter() - t0
         with open(out / "rounds.csv") as fh:

@@ -113,11 +113,10 @@ def save(fig, folder: Path, stem: str) -> list[Path]:
     paths = []
     for ext in FORMATS:
         path = Path(folder) / f"{stem}.{ext}"
-        png = ext == "png"
-        fig.savefig(path, dpi=PNG_DPI if png else None,
-                    metadata={"Creator": "mavswarm"} if ext == "pdf" else None,
-                    # zlib level 1: a few % larger files, ~4x less time than the default 6
-                    pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL} if png else None)
+        # PNG: zlib level 1, a few % larger files and less CPU than the default 6
+        kw = {"dpi": PNG_DPI, "pil_kwargs": {"compress_level": PNG_COMPRESS_LEVEL}} \
+            if ext == "png" else {"metadata": {"Creator": "mavswarm"}} if ext == "pdf" else {}
+        fig.savefig(path, **kw)
         fig.set_layout_engine("none")  # laid out once: the next format reuses the positions
         paths.append(path)
     pyplot().close(fig)
