@@ -115,7 +115,8 @@ KEYS: dict[str, Doc] = {
     "flight.round_timeout_s": _d("live: wall-clock wait for fresh reports; a vehicle still "
                                  "moving then is stale for the round", GT0),
     "flight.setpoint_rate_hz": _d("live: setpoint re-stream rate (PX4 leaves OFFBOARD below "
-                                  "2 Hz)", ">= 2", (1.0,)),
+                                  "2 Hz); fleets over 200 vehicles re-stream at 2000/count Hz, "
+                                  "never below 2.5 Hz", ">= 2", (1.0,)),
     "flight.heartbeat_timeout_s": _d("live: a vehicle silent this long is lost", GT0),
     "flight.connect_timeout_s": _d("live: wait for every vehicle's first heartbeat", GT0),
     "flight.max_alt_m": _d("live: ceiling above home; a mission whose top altitude layer "

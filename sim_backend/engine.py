@@ -188,9 +188,11 @@ class Engine:
         return max(float(due.max()), soonest) if due.size else soonest
 
     def advance(self, loss_now_s: float, wall_now_s: float, until_s: float | None = None,
-                max_s: float = 5.0) -> list:
+                max_s: float = 5.0, emit: np.ndarray | None = None) -> list:
         """One lockstep jump (see module docstring): at least to `until_s`, then while anything
-        is busy, at most `max_s`; returns [(i, datagram), ...] to send."""
+        is busy, at most `max_s`; returns [(i, datagram), ...] to send. With `emit` (N,) only
+        those vehicles' due streams go out (the others stay due for a later jump); events
+        (acks, mode changes) go out for all."""
         start = self.now_s
         until = start if until_s is None else min(until_s, start + max_s)
         k = max(1, int(round(JUMP_STEP_S / self.dt_s)))
@@ -214,7 +216,7 @@ class Engine:
             a.flight_s += steps * self.dt_s * a.bodies.armed
         t = self.now_s
         self._tick_vehicles(np.flatnonzero(self.wake_s <= t), t, loss_now_s, outbox)
-        self._streams(t, wall_now_s, outbox)
+        self._streams(t, wall_now_s, outbox, emit)
         return self._flush(outbox)
 
     def _jump_steps(self, k: int, t_left: float, room_s: float) -> int:
@@ -274,18 +276,20 @@ class Engine:
                 sent.extend((i, g) for g in self._out(i, frames))
         return sent
 
-    def _due(self, t: float, wall_now_s: float | None) -> np.ndarray:
+    def _due(self, t: float, wall_now_s: float | None,
+             emit: np.ndarray | None = None) -> np.ndarray:
         a = self.arrays
         due = a.next_due_s <= t
         if wall_now_s is not None:  # keepalive: a heartbeat at least every wall second
             late = (wall_now_s - self.last_hb_wall) >= 1.25
             due[:, 0] |= late & np.isfinite(a.interval_s[:, 0])
-        due &= self.can_send[:, None]
+        due &= (self.can_send if emit is None else self.can_send & emit)[:, None]
         return due
 
-    def _streams(self, t: float, wall_now_s: float | None, outbox: dict) -> None:
+    def _streams(self, t: float, wall_now_s: float | None, outbox: dict,
+                 emit: np.ndarray | None = None) -> None:
         a = self.arrays
-        due = self._due(t, wall_now_s)
+        due = self._due(t, wall_now_s, emit)
         cols = np.flatnonzero(due.any(axis=0))
         if cols.size == 0:
             return

@@ -60,12 +60,19 @@ _RX_BURST = 256
 _MIN_SLEEP_S = 0.001
 _TCP_QUEUE_MAX = 1 << 20  # bytes queued for a slow TCP client before frames are dropped
 ADVANCE = b"ADVANCE"  # the coupled lockstep's round request on the control socket
-KEEPALIVE_S = 0.75  # coupled fleet, time standing still: heartbeats this often (wall)
+KEEPALIVE_S = 1.0  # coupled fleet, time standing still: heartbeats this often (wall), as PX4
+KEEPALIVE_CHECK_S = 0.25  # ... looked at this often even while input keeps the loop busy
 # coupled fleet, busy between rounds (climbing, landing): simulated time runs up to this many
-# times the wall clock, and each vehicle's coalesced telemetry goes out about every
-# max(0.05 s, N / FREE_MSGS_S) wall seconds (so a thousand vehicles do not flood the client)
+# times the wall clock in chunks; each chunk's coalesced telemetry goes to the vehicles that
+# were busy in it and to those silent for IDLE_TELEMETRY_S wall seconds (as many as the chunk's
+# share of FREE_MSGS_S leaves, the longest silent first), and the chunks come about every
+# max(FREE_CHUNK_S, reporting vehicles / FREE_MSGS_S) wall seconds (so a thousand
+# landing vehicles do not flood the client, and fifty climbing ones are not held back by a
+# thousand idle ones)
 FREE_SPEED = 100.0
 FREE_MSGS_S = 1000.0
+FREE_CHUNK_S = 0.05
+IDLE_TELEMETRY_S = 1.0
 
 
 class Fleet:
@@ -101,6 +108,7 @@ class Fleet:
         self._control: socket.socket | None = None
         self.control_rejected = 0
         self._stall_s = 0.0
+        self._last_keepalive = 0.0
 
     # ----- lifecycle -------------------------------------------------------------------------
     def start(self) -> Fleet:
@@ -230,26 +238,42 @@ class Fleet:
     async def _run_coupled(self) -> None:
         eng = self.engine
         self._jump(eng.round_until_s())  # publish the initial state once
-        emit_s = max(0.05, self.cfg.count / FREE_MSGS_S)
+        told = np.full(self.cfg.count, time.monotonic())  # last busy-chunk telemetry (wall)
+        emit_s = 0.05
         last = time.monotonic()
         while not self._stop.is_set():
             now = time.monotonic()
             if now - last > 0.5 + emit_s:  # this process got no CPU for a while
                 self._stall_s += now - last
             last = now
-            busy = eng.busy().any()
-            if busy:  # climbing or landing: paced, coalesced, at most 5 s of sim per chunk
-                self._jump(None, max_s=min(FREE_SPEED * emit_s, 5.0))
-            eng.can_send = self._sendable()
-            for i, gram in eng.keepalive(time.monotonic() - self._wall0, KEEPALIVE_S):
-                self._send(i, gram)
-            await asyncio.sleep(emit_s if busy else 0.005)
+            busy = eng.busy()
+            if busy.any():  # climbing or landing: paced, coalesced, at most 5 s of sim per chunk
+                emit = busy.copy()
+                idle = np.flatnonzero(~busy & (now - told >= IDLE_TELEMETRY_S))
+                if idle.size:  # the longest silent first, a chunk's share of FREE_MSGS_S
+                    share = max(1, int(FREE_MSGS_S * FREE_CHUNK_S) - int(busy.sum()))
+                    emit[idle[np.argsort(told[idle], kind="stable")[:share]]] = True
+                told[emit] = now
+                emit_s = max(FREE_CHUNK_S, int(emit.sum()) / FREE_MSGS_S)
+                self._jump(None, max_s=min(FREE_SPEED * emit_s, 5.0), emit=emit)
+            else:
+                emit_s = 0.005
+            self._keepalive()
+            await asyncio.sleep(emit_s)
 
-    def _jump(self, until_s: float | None, max_s: float = 5.0) -> float:
+    def _keepalive(self) -> None:
+        """Coupled fleet: the heartbeats of vehicles silent for KEEPALIVE_S (wall)."""
+        self._last_keepalive = now = time.monotonic()
+        self.engine.can_send = self._sendable()
+        for i, gram in self.engine.keepalive(now - self._wall0, KEEPALIVE_S):
+            self._send(i, gram)
+
+    def _jump(self, until_s: float | None, max_s: float = 5.0,
+              emit: np.ndarray | None = None) -> float:
         eng = self.engine
         eng.can_send = self._sendable()
         for i, gram in eng.advance(self._loss_now(), time.monotonic() - self._wall0, until_s,
-                                   max_s):
+                                   max_s, emit):
             self._send(i, gram)
         return eng.now_s
 
@@ -407,6 +431,8 @@ class Fleet:
         self._has_dest[i] = self._dest[i] is not None
 
     def _on_readable(self, i: int) -> None:
+        if self.cfg.coupled and time.monotonic() - self._last_keepalive > KEEPALIVE_CHECK_S:
+            self._keepalive()  # a flood of input must not silence the heartbeats
         sock = self._socks[i]
         for _ in range(_RX_BURST):
             try:

@@ -116,7 +116,10 @@ class BatchEncoder:
 
 
 def _classify(bad: mavlink.MAVLink_message) -> str:
-    reason = getattr(bad, "reason", "")
+    return _kind(getattr(bad, "reason", ""))
+
+
+def _kind(reason: str) -> str:
     if reason == "Bad prefix":
         return "not_mavlink"
     if "CRC" in reason:
@@ -149,18 +152,17 @@ class Link:
     def parse(self, data: bytes) -> list:
         """Decoded, acceptable messages of one datagram (or stream read); everything else is
         counted and dropped."""
-        if not self.stream:
-            self._reset()
         self.last_signed = 0
         self.counts["rx_datagrams"] += 1
-        try:
-            msgs = self.mav.parse_buffer(data) or []
-        except Exception:  # robust parsing should not raise; never let a packet crash us
-            self.counts["malformed"] += 1
-            self._reset()
-            return []
-        if self.mav.buf_len() > 0 and not self.stream:
-            self.counts["truncated"] += 1
+        if self.stream:
+            try:
+                msgs = self.mav.parse_buffer(data) or []
+            except Exception:  # robust parsing should not raise; never let a packet crash us
+                self.counts["malformed"] += 1
+                self._reset()
+                return []
+        else:
+            msgs = self._frames(data)
         good = []
         for m in msgs:
             kind = m.get_type()
@@ -176,6 +178,40 @@ class Link:
                 good.append(m)
         self.last_signed = sum(1 for m in good if m.get_signed()) if self.signed else 0
         return good
+
+    def _frames(self, data: bytes) -> list:
+        """The messages of one datagram, split by their headers and decoded frame by frame
+        (CRC, signature, payload) without pymavlink's byte-by-byte parser; junk before a frame
+        is counted `not_mavlink` once, a frame cut short `truncated`."""
+        out = []
+        n = len(data)
+        i = 0
+        decode = self.mav.decode
+        while i < n:
+            magic = data[i]
+            if magic == 0xFD and i + 10 <= n:
+                size = 12 + data[i + 1] + (13 if data[i + 2] & SIGNED_FLAG else 0)
+            elif magic == 0xFE and i + 6 <= n:
+                size = 8 + data[i + 1]
+            elif magic in (0xFD, 0xFE):
+                self.counts["truncated"] += 1
+                break
+            else:
+                j = i + 1
+                while j < n and data[j] not in (0xFD, 0xFE):
+                    j += 1
+                self.counts["not_mavlink"] += 1
+                i = j
+                continue
+            if i + size > n:
+                self.counts["truncated"] += 1
+                break
+            try:
+                out.append(decode(bytearray(data[i:i + size])))
+            except Exception as exc:  # MAVError and friends: bad CRC, signature, layout
+                self.counts[_kind(str(getattr(exc, "message", exc)))] += 1
+            i += size
+        return out
 
     def pack(self, msg: mavlink.MAVLink_message, seq: int) -> bytes:
         """Frame `msg` with sequence number `seq` (signed if the link has a key)."""

@@ -4,6 +4,8 @@ engine's simulated time is the server clock here). No sockets, no sleeping."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -11,7 +13,12 @@ from mavswarm.core.plume import Plume, distance_from_concentration
 from mavswarm.geodesy import mission_origin
 from mavswarm.twin.fleet_round import STALE_SKIP_ROUNDS, FleetRound, RoundSpec, down, settled
 from mavswarm.twin.link import Link
-from mavswarm.twin.vehicle_session import Phase, SessionConfig, VehicleSession
+from mavswarm.twin.vehicle_session import (
+    LOST_STARTUP_GRACE_S,
+    Phase,
+    SessionConfig,
+    VehicleSession,
+)
 from sim_backend.config import FleetConfig
 from sim_backend.engine import Engine
 
@@ -186,3 +193,52 @@ def test_a_vehicle_lost_while_landing_is_not_counted_down_until_it_is():
     h.cut.clear()  # it comes back: landed like the others
     assert h.run_until(lambda: h.fr.all(down), 90.0)
     assert h.sessions[1].end_state() == "landed"
+
+
+def test_a_vehicle_lost_before_it_flew_is_waited_for_then_given_up():
+    """Start-up does not write off a vehicle at its first heartbeat timeout (a stalled link or
+    emulator comes back): it is given up only LOST_STARTUP_GRACE_S later, unflown."""
+    h = Harness(2)
+    h.fr.spec = dataclasses.replace(h.fr.spec, startup_wave=1)
+    for s in h.sessions:
+        s.may_arm = False  # the pacer hands out one token: vehicle 1 waits behind vehicle 0
+    assert h.run_until(lambda: all(s.phase is Phase.PREFLIGHT for s in h.sessions), 10.0)
+    h.cut.add(1)
+    s1 = h.sessions[1]
+    assert h.run_until(lambda: s1.lost, 10.0)
+    lost_at = h.now
+    assert not s1.flown and not settled(s1)
+    assert h.run_until(lambda: settled(s1), LOST_STARTUP_GRACE_S + 5.0)
+    assert h.now - lost_at >= LOST_STARTUP_GRACE_S - 0.1
+    assert s1.phase is Phase.FAILED and s1.failure.startswith("lost before arming")
+    assert s1.end_state() == "not_flown" and not h.engine.arrays.bodies.armed[1]
+
+
+def test_a_vehicle_lost_before_it_flew_that_rejoins_in_time_starts_up():
+    h = Harness(2)
+    h.fr.spec = dataclasses.replace(h.fr.spec, startup_wave=1)
+    for s in h.sessions:
+        s.may_arm = False
+    assert h.run_until(lambda: all(s.phase is Phase.PREFLIGHT for s in h.sessions), 10.0)
+    h.cut.add(1)
+    assert h.run_until(lambda: h.sessions[1].lost, 10.0)
+    assert not h.run_until(lambda: settled(h.sessions[1]), LOST_STARTUP_GRACE_S / 2)
+    h.cut.clear()
+    h.start()  # both ready
+    assert [e for _, e in h.sessions[1].events if e in ("lost", "rejoined")] == [
+        "lost", "rejoined"]
+
+
+def test_a_coupled_jump_emits_only_the_vehicles_asked_and_keeps_the_rest_due():
+    """Between rounds the coupled fleet reports the busy vehicles (and a share of the idle
+    ones); an idle vehicle's streams stay due and go out with a later jump."""
+    n = 3
+    eng = Engine(FleetConfig(count=n, origin=ORIGIN, homes_ne_m=[[0.0, 8.0 * i] for i in range(n)],
+                             lockstep=True, listen_ports=[0] * n, send_ports=[None] * n))
+    eng.can_send = np.ones(n, dtype=bool)
+    eng.advance(0.0, 0.0, eng.now_s + 2.0)  # everything once
+    only0 = np.array([True, False, False])
+    sent = eng.advance(0.0, 0.0, eng.now_s + 2.0, emit=only0)
+    assert sent and {i for i, _ in sent} == {0}
+    later = eng.advance(0.0, 0.0, eng.now_s + 0.1)
+    assert {i for i, _ in later} == {0, 1, 2}

@@ -113,7 +113,8 @@ def test_a_start_up_below_min_live_fraction_lands_what_it_armed(tmp_path):
         fleet.stop()
     s = summary(tmp_path)
     assert code == 2 and s["result"]["stop_reason"] == "start-up failed"
-    assert "only 3/4 vehicle(s) ready" in s["message"] and "lost: 3" in s["message"]
+    assert "only 3/4 vehicle(s) ready" in s["message"]
+    assert "1 lost before arming (silent" in s["message"] and s["message"].endswith("): 3")
     assert end_states(s) == ["landed", "landed", "landed", "not_flown"]
     assert all(not st["armed"] and st["landed_state"] == 1 for st in states[:3])
 

@@ -318,9 +318,9 @@ def heard(s: VehicleSession) -> bool:
 
 def settled(s: VehicleSession) -> bool:
     """Start-up is over for this vehicle (ready, failed, landing after a failure, or lost
-    before ready)."""
+    after it flew; one lost before it flew is waited for (LOST_STARTUP_GRACE_S) to rejoin)."""
     return s.phase in (Phase.READY, Phase.FAILED, Phase.DONE, Phase.LANDING, Phase.GCS) or (
-        s.lost and s.phase is not Phase.READY)
+        s.lost and s.flown and s.phase is not Phase.READY)
 
 
 def down(s: VehicleSession) -> bool:

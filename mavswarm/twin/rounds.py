@@ -157,15 +157,20 @@ class RoundLoop:
 
     async def _collect(self, timeout_s: float) -> FleetSnapshot:
         """Wait for the round to end (the fleet round's own deadline ends it); with a lockstep
-        emulator, ask again every `READVANCE_S` while reports are missing (its time stands
-        still otherwise, e.g. after a vehicle fell back to HOLD inside a jump)."""
+        emulator, ask again when reports are missing and none came in for `READVANCE_S` (its
+        time stands still otherwise, e.g. after a vehicle fell back to HOLD inside a jump;
+        while reports still come in, the server is only behind reading them, and another
+        jump's telemetry would bury it further)."""
         end = self.clock() + timeout_s + 1.0
+        awaited = self.fleet.awaited
         while True:
             left = end - self.clock()
             step = min(left, READVANCE_S) if self.on_begin is not None else left
             if await self.wait(self.fleet.round_done, max(step, 0.0)) or left <= step:
                 break
-            self.on_begin()
+            if self.fleet.awaited >= awaited:  # no report in the last READVANCE_S
+                self.on_begin()
+            awaited = self.fleet.awaited
         return self.fleet.end_round(self.clock())
 
     # ---- records ------------------------------------------------------------------------

@@ -46,6 +46,7 @@ from mavswarm.twin.vehicle_session import TWIN_DECODES, SessionConfig, VehicleSe
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_NOT_DOWN = 0, 1, 2, 3
 EXIT_SIGINT, EXIT_SIGTERM = 130, 143
+STARTUP_WAVE, COUPLED_STARTUP_WAVE = 50, 200
 # streams the twin does not use are turned off on its link (per link, PX4 keeps other links)
 UNUSED_STREAMS = (30, 31, 32, 36, 83, 85, 87, 105, 132, 141, 147, 331, 24, 242)
 # what a GCS on the forward port shows beyond positions: kept on (Hz) when gcs_forward is set
@@ -64,14 +65,15 @@ class TwinOptions:
     None: 5 Hz, lowered for big fast emulated fleets, see `telemetry_rate_hz`);
     land_wait_s: landing timeout (wall), None = the mission's flight.land_timeout_s;
     startup_timeout_s: wall-clock cap on bringing the swarm up; startup_wave: at most this many
-    vehicles between ARM and OFFBOARD at once (0 = all); stream_off: also turn off the
+    vehicles between ARM and OFFBOARD at once (0 = all; None = 50, or 200 for the embedded
+    client-coupled lockstep, which answers every command at once); stream_off: also turn off the
     streams the twin does not read (on its own link only).
     """
 
     telemetry_hz: float | None = None
     land_wait_s: float | None = None
     startup_timeout_s: float = 300.0
-    startup_wave: int = 50
+    startup_wave: int | None = None
     tick_s: float = 0.02
     stream_off: bool = True
     on_round: Callable[[int, object], None] | None = None  # (round, fleet or None): tests' faults
@@ -123,6 +125,8 @@ def layer_alt_m(mission: Mission, index: int) -> float:
 
 
 TELEMETRY_BUDGET_MSGS_S = 20_000.0  # position + reading messages per wall second, all vehicles
+SETPOINT_BUDGET_MSGS_S = 2_000.0  # setpoint re-streams per wall second, all vehicles
+PX4_MIN_SETPOINT_HZ = 2.5  # PX4 leaves OFFBOARD below ~2 Hz (COM_OF_LOSS_T, 1 s by default)
 
 
 def telemetry_rate_hz(mission: Mission, opts: TwinOptions) -> float:
@@ -138,6 +142,17 @@ def telemetry_rate_hz(mission: Mission, opts: TwinOptions) -> float:
         return 5.0
     per_hz = 2 * mission.agents.count * em.speed_factor  # position + reading, wall msgs/s per Hz
     return max(0.5, min(5.0, TELEMETRY_BUDGET_MSGS_S / per_hz))
+
+
+def restream_rate_hz(mission: Mission) -> float:
+    """How often a vehicle's setpoint is re-sent between rounds (server clock):
+    `flight.setpoint_rate_hz`, lowered for big fleets so that all of them together stay within
+    SETPOINT_BUDGET_MSGS_S, but never below PX4_MIN_SETPOINT_HZ (or the mission's own rate, if
+    lower). A thousand vehicles at 10 Hz would be 10,000 frames a second to encode and send
+    while nothing changes; each round's new setpoints go out at once whatever this rate."""
+    hz = mission.flight.setpoint_rate_hz
+    fleet = SETPOINT_BUDGET_MSGS_S / max(1, mission.agents.count)
+    return min(hz, max(PX4_MIN_SETPOINT_HZ, fleet))
 
 
 def stream_plan(mission: Mission, opts: TwinOptions) -> tuple[tuple[int, float], ...]:
@@ -167,7 +182,7 @@ def session_config(mission: Mission, index: int, opts: TwinOptions) -> SessionCo
     streams = () if preset else stream_plan(mission, opts)
     return SessionConfig(
         layer_alt_m=layer_alt_m(mission, index), arrival_tolerance_m=f.arrival_tolerance_m,
-        setpoint_rate_hz=f.setpoint_rate_hz, heartbeat_timeout_s=f.heartbeat_timeout_s,
+        setpoint_rate_hz=restream_rate_hz(mission), heartbeat_timeout_s=f.heartbeat_timeout_s,
         virtual_sensor=mission.sensor.source == "virtual", streams=streams)
 
 
@@ -293,14 +308,20 @@ class LiveRun:
         sessions = [VehicleSession(i, sysid or 0, session_config(self.mission, i, self.opts),
                                    compid=compids[i])
                     for i, (_, sysid) in enumerate(vehicles)]
-        self.fr = FleetRound(sessions, RoundSpec.from_mission(self.mission,
-                                                              self.opts.startup_wave),
+        self.fr = FleetRound(sessions, RoundSpec.from_mission(self.mission, self._wave()),
                              stream_counts=self._stream_counts)
         self.io = FleetIO(vehicles, self._on_message, round_traffic=self.traffic,
                           signing_key=key, gcs_forward=self.mission.gcs_forward,
                           compids=compids, on_gcs=self._on_gcs, sockets=self._sockets,
                           decode=TWIN_DECODES)
         await self.io.open()
+
+    def _wave(self) -> int:
+        """How many vehicles may be between ARM and OFFBOARD at once (TwinOptions)."""
+        if self.opts.startup_wave is not None:
+            return self.opts.startup_wave
+        em = self.mission.vehicles.emulate
+        return COUPLED_STARTUP_WAVE if em is not None and em.coupled else STARTUP_WAVE
 
     def _on_message(self, index: int, msg: mavlink2.MAVLink_message) -> None:
         fr = self.fr

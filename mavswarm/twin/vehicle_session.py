@@ -56,6 +56,9 @@ from mavswarm.twin.vehicle_state import (
 
 __all__ = ["Phase", "Report", "SessionConfig", "Telemetry", "VehicleSession",
            "is_autopilot_heartbeat"]
+# a vehicle lost before it flew is waited for this long (beyond the heartbeat timeout) to
+# rejoin before start-up gives up on it: a stall of the link or of the vehicle is not a loss
+LOST_STARTUP_GRACE_S = 10.0
 
 
 def is_autopilot_heartbeat(m: mavlink2.MAVLink_message, compid: int = 1) -> bool:
@@ -261,6 +264,9 @@ class VehicleSession(SafetyMixin):
         if self.ever_heard and not self.lost and silent_s > self.cfg.heartbeat_timeout_s:
             self.lost = True
             self.events.append((now, "lost"))
+        if (self.lost and not self.flown and self.phase in (Phase.CONNECTING, Phase.PREFLIGHT)
+                and silent_s > self.cfg.heartbeat_timeout_s + LOST_STARTUP_GRACE_S):
+            self._fail(f"lost before arming (silent {silent_s:.0f} s)", now)
         if not self.lost:
             step = _STEPS.get(self.phase)
             if step is not None:
