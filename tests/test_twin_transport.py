@@ -170,3 +170,121 @@ def test_tcpin_link_serves_the_first_client():
 
     got, echoed = asyncio.run(main())
     assert got == [4, 4] and echoed[0] == 0xFD
+
+
+def _free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.timeout(30)
+def test_tcp_client_waits_for_a_late_server_and_reconnects_after_it_restarts():
+    """A TCP vehicle link opened before anything listens (an ArduPilot SITL still starting)
+    connects once the server listens; a server that sends nothing until it hears the twin is
+    answered; when the server closes the connection mid-frame and restarts, the link
+    reconnects, the stale half frame does not cost the new connection's first frame, and
+    each step is noted for the vehicle."""
+    port = _free_tcp_port()
+
+    async def main() -> tuple[list[int], list[str], dict, int]:
+        got: list[int] = []
+        notes: list[str] = []
+        io = FleetIO([(f"tcp:127.0.0.1:{port}", 5)], lambda i, m: got.append(m.get_srcSystem()),
+                     round_traffic=Traffic(), on_link_note=lambda i, text: notes.append(text))
+        first_heard = asyncio.Event()
+
+        async def quiet_then_close(reader, writer):  # sends only after the twin's first frame
+            await reader.read(1)
+            first_heard.set()
+            frame = hb_from(5)
+            writer.write(frame + frame + frame[:7])  # two frames, then half of one
+            await writer.drain()
+            writer.close()
+
+        async def chatty(reader, writer):
+            writer.write(hb_from(5) * 3)
+            await writer.drain()
+            await reader.read(1 << 16)
+
+        async def gcs_heartbeats():
+            while True:
+                io.channels[0].send(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
+                await asyncio.sleep(0.1)
+
+        await io.open()  # nothing listens yet: no error, the link keeps trying
+        beat = asyncio.create_task(gcs_heartbeats())
+        try:
+            await asyncio.sleep(0.6)
+            a = await asyncio.start_server(quiet_then_close, "127.0.0.1", port)
+            await asyncio.wait_for(first_heard.wait(), 10)
+            a.close()
+            await a.wait_closed()
+            for _ in range(500):
+                if len(got) >= 2 and io.link_error(0):
+                    break
+                await asyncio.sleep(0.01)
+            closed_error = io.link_error(0)
+            await asyncio.sleep(0.5)  # restarted half a second later
+            b = await asyncio.start_server(chatty, "127.0.0.1", port)
+            for _ in range(1000):
+                if len(got) >= 5:
+                    break
+                await asyncio.sleep(0.01)
+            b.close()
+        finally:
+            beat.cancel()
+            io.close()
+        return got, notes, io.drops().drops, closed_error
+
+    got, notes, drops, closed_error = asyncio.run(main())
+    assert got == [5] * 5  # 2 from the first server, all 3 of the restarted one
+    assert "closed by the peer" in closed_error
+    assert notes[0].startswith(f"link connected (127.0.0.1:{port}, after ")
+    assert notes[1] == "link closed: closed by the peer; reconnecting"
+    assert notes[2].startswith(f"link connected (127.0.0.1:{port}")
+    assert drops.get("tx_not_connected", 0) >= 3  # the GCS heartbeats while nobody listened
+    assert "bad_crc" not in drops and "malformed" not in drops
+
+
+@pytest.mark.timeout(30)
+def test_tcp_client_that_never_connects_says_why():
+    port = _free_tcp_port()
+
+    async def main() -> str:
+        io = FleetIO([(f"tcp:127.0.0.1:{port}", 5)], lambda i, m: None, round_traffic=Traffic())
+        await io.open()
+        try:
+            await asyncio.sleep(0.4)
+            return io.link_error(0)
+        finally:
+            io.close()
+
+    assert asyncio.run(main()) == f"connection to 127.0.0.1:{port} refused"
+
+
+@pytest.mark.timeout(30)
+def test_tcpin_link_serves_the_next_client_once_the_first_has_gone():
+    port = free_port()
+
+    async def main() -> list[int]:
+        got: list[int] = []
+        io = FleetIO([(f"tcpin:127.0.0.1:{port}", 4)], lambda i, m: got.append(m.get_srcSystem()),
+                     round_traffic=Traffic())
+        await io.open()
+        try:
+            for k in (1, 2):
+                _, writer = await asyncio.open_connection("127.0.0.1", port)
+                writer.write(hb_from(4) * k)
+                await writer.drain()
+                for _ in range(300):
+                    if len(got) >= k * (k + 1) // 2:
+                        break
+                    await asyncio.sleep(0.01)
+                writer.close()
+                await asyncio.sleep(0.1)
+        finally:
+            io.close()
+        return got
+
+    assert asyncio.run(main()) == [4, 4, 4]

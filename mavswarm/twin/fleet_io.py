@@ -38,6 +38,7 @@ from mavswarm.twin.vehicle_session import is_autopilot_heartbeat
 
 __all__ = ["FleetIO", "LinkOpenError", "VehicleChannel"]
 OnMessage = Callable[[int, mavlink2.MAVLink_message], None]
+OnLinkNote = Callable[[int, str], None]  # (vehicle index, e.g. "link closed: ...; reconnecting")
 READDRESS_S = 3.0  # a shared port's vehicle may move to a new source address after this silence
 
 
@@ -92,7 +93,8 @@ class FleetIO:
     """Opens every link of the mission and routes decoded messages to `on_message(index, m)`.
 
     `sockets`: pre-bound UDP sockets per vehicle (the embedded fleet sends to them); `peers`:
-    the only address each vehicle's link accepts (None entries: learn it).
+    the only address each vehicle's link accepts (None entries: learn it). `on_link_note`: what
+    happened to a vehicle's TCP stream (closed, reconnected), for its event list.
     """
 
     def __init__(
@@ -108,8 +110,10 @@ class FleetIO:
         on_gcs: Callable[[mavlink2.MAVLink_message], None] | None = None,
         sockets: list[socket.socket] | None = None,
         decode: frozenset[int] | None = None,
+        on_link_note: OnLinkNote | None = None,
     ) -> None:
         self.on_message = on_message
+        self.on_link_note = on_link_note
         self.round_traffic = round_traffic
         self.signing_key = signing_key
         self.tlog = tlog
@@ -197,7 +201,8 @@ class FleetIO:
 
         sock = self._sockets[ch.index] if self._sockets is not None else None
         ch.link, ch.forwarder = link, self._forwarder()
-        ch.transport = Transport(ep, on_data, link.drop, sock=sock)
+        ch.transport = Transport(ep, on_data, link.drop, sock=sock,
+                                 on_link=self._on_link(link, [ch]))
         await self._start(ch.transport, ch.traffic, url)
 
     async def _open_shared(self, url: str, ep: Endpoint, members: list[VehicleChannel]) -> None:
@@ -217,11 +222,27 @@ class FleetIO:
                 self._deliver(ch, m)
             return link.last_accepted
 
-        transport = Transport(ep, on_data, link.drop, multi=multi)
+        transport = Transport(ep, on_data, link.drop, multi=multi,
+                              on_link=self._on_link(link, members))
         for ch in members:
             ch.link, ch.transport, ch.shared_link = link, transport, True
             ch.forwarder = self._forwarder()
         await self._start(transport, traffic, url)
+
+    def _on_link(self, link: Link, members: list[VehicleChannel]) -> Callable[[str, str], None]:
+        """A stream (re)connected or closed: restart the parser; note it for the vehicles."""
+        def on_link(event: str, text: str) -> None:
+            if event == "connected":
+                link.reset_stream()
+            if text and self.on_link_note is not None:
+                for ch in members:
+                    self.on_link_note(ch.index, text)
+        return on_link
+
+    def link_error(self, index: int) -> str:
+        """Why vehicle `index`'s stream link is not connected ('' if it is, or not TCP)."""
+        t = self.channels[index].transport
+        return t.last_error if t is not None else ""
 
     @staticmethod
     def _learn_address(ch: VehicleChannel, addr: Address) -> None:

@@ -277,6 +277,10 @@ class Link:
             self.on_frame(RX, bytes(raw))
         out.append(m)
 
+    def reset_stream(self) -> None:
+        """Forget a partial frame (a stream link reconnected: the next bytes start afresh)."""
+        self._reset_parser()
+
     def _reset_parser(self) -> None:
         mav = self.mav
         mav.buf = bytearray()

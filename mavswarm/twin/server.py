@@ -299,7 +299,7 @@ class LiveRun:
         self.io = FleetIO(vehicles, self._on_message, round_traffic=self.traffic,
                           signing_key=key, gcs_forward=self.mission.gcs_forward,
                           compids=compids, on_gcs=self._on_gcs, sockets=self._sockets,
-                          decode=TWIN_DECODES)
+                          decode=TWIN_DECODES, on_link_note=self._on_link_note)
         await self.io.open()
 
     def _on_message(self, index: int, msg: mavlink2.MAVLink_message) -> None:
@@ -307,6 +307,9 @@ class LiveRun:
         fr.handle(index, msg, time.monotonic())
         if fr.in_round and not fr.awaited:
             self.wake.set()
+
+    def _on_link_note(self, index: int, text: str) -> None:
+        self.fr.sessions[index].events.append((time.monotonic(), text))
 
     def _on_gcs(self, msg: mavlink2.MAVLink_message) -> None:
         self.fr.note_gcs(msg, time.monotonic())
@@ -431,7 +434,11 @@ class LiveRun:
         await self.until(lambda _: fr.all(heard), f.connect_timeout_s,
                          report=self._phases("start-up"))
         now = time.monotonic()
-        fr.give_up(heard, f"never answered within {f.connect_timeout_s:g} s", now)
+        for s in fr.sessions:
+            if not heard(s):  # a TCP link says why (e.g. "connection ... refused")
+                why = self.io.link_error(s.index)
+                s.give_up(f"never answered within {f.connect_timeout_s:g} s"
+                          + (f" ({why})" if why else ""), now)
         n_heard = sum(s.ever_heard for s in fr.sessions)
         if n_heard < need:  # do not arm anything: the swarm cannot fly as planned
             raise MissionAbortError(EXIT_BAD_INPUT, startup_failures(fr.sessions, n_heard, need,

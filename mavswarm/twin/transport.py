@@ -7,7 +7,11 @@ URLs, pymavlink or MAVSDK style (`udpin:H:P` and `udpin://H:P` are the same):
   frames come from. `?peer=PHOST:PPORT` accepts only that sender; datagrams from any other
   address are counted and dropped (a stray program must not take a link over).
 - `udpout:HOST:PORT`: send to HOST:PORT from an OS-chosen local port; accept only from there.
-- `tcp:HOST:PORT` / `tcpout:`: a TCP client; `tcpin:HOST:PORT`: listen, serve the first client.
+- `tcp:HOST:PORT` / `tcpout:`: a TCP client. A refused (not yet listening) or closed
+  connection is retried with backoff (`TCP_RETRY_S`) until the link is closed: an autopilot
+  still starting, or one that restarts, is reached when it listens (each (re)connection resets
+  the stream parser and is reported to `on_link`). `tcpin:HOST:PORT`: listen, serve one client
+  at a time (the next one once it has gone).
 - serial: `/dev/ttyUSB0,57600`, `serial:/dev/ttyUSB0:57600` or `serial:///dev/ttyUSB0:57600`
   (raw termios, no pyserial).
 Hosts are IPv4 addresses or `localhost` (no name lookups at run time); anything else is
@@ -34,6 +38,12 @@ RCVBUF_BYTES = 0
 Address = tuple[str, int]
 OnData = Callable[[bytes, "Address | None"], int]  # returns how many valid frames it carried
 OnDrop = Callable[[str], None]
+OnLink = Callable[[str, str], None]  # (event "connected" | "closed", what happened, readable)
+TCP_RETRY_S = (0.25, 2.0)  # first and longest wait between TCP connection attempts
+TCP_CONNECT_TIMEOUT_S = 5.0
+TCP_TX_BUFFER_MAX = 1 << 20  # bytes queued for a peer that does not read: then frames drop
+_TCP_RETRYABLE = {errno.ECONNREFUSED, errno.ECONNRESET, errno.ECONNABORTED, errno.ETIMEDOUT,
+                  errno.EHOSTUNREACH, errno.ENETUNREACH}
 _SCHEMES = {"udpin": "udpin", "udp": "udpin", "udpout": "udpout", "tcp": "tcp",
             "tcpout": "tcp", "tcpin": "tcpin", "serial": "serial"}
 
@@ -137,10 +147,13 @@ _open_udp_links = [0]
 class Transport:
     """One open link: feeds received bytes (and, for UDP, the sender) to `on_data`;
     `send(bytes[, addr])` writes them out. `multi`: a UDP port serving many senders (no peer
-    lock; the caller answers each at its own address). `sock`: an already bound UDP socket."""
+    lock; the caller answers each at its own address). `sock`: an already bound UDP socket.
+    `on_link(event, text)`: a TCP stream (re)connected or closed (the caller resets its parser
+    and may log `text`); `last_error` says why the TCP client is not connected."""
 
     def __init__(self, endpoint: Endpoint, on_data: OnData, on_drop: OnDrop | None = None,
-                 multi: bool = False, sock: socket.socket | None = None) -> None:
+                 multi: bool = False, sock: socket.socket | None = None,
+                 on_link: OnLink | None = None) -> None:
         self.endpoint = endpoint
         self.on_data = on_data
         self.on_drop = on_drop or (lambda _kind: None)
@@ -153,6 +166,10 @@ class Transport:
         self._writer: asyncio.StreamWriter | None = None
         self._reader_task: asyncio.Task | None = None
         self._fd: int | None = None
+        self.on_link = on_link or (lambda _event, _text: None)
+        self.connects = 0  # TCP connections made (client) or accepted (server)
+        self.last_error = ""
+        self._closed = False
 
     async def open(self) -> None:
         """Bind or connect."""
@@ -165,8 +182,8 @@ class Transport:
             self.peer = (_resolve(ep.host), ep.port)
             self._open_udp(loop, ("127.0.0.1" if self.peer[0] == "127.0.0.1" else "0.0.0.0", 0))
         elif ep.kind == "tcp":
-            reader, self._writer = await asyncio.open_connection(ep.host, ep.port)
-            self._reader_task = asyncio.create_task(self._read_stream(reader))
+            reader = await self._tcp_connect()  # at once if it listens; else in the background
+            self._reader_task = asyncio.create_task(self._tcp_client(reader))
         elif ep.kind == "tcpin":
             self._server = await asyncio.start_server(self._accept, ep.host, ep.port)
         else:
@@ -224,18 +241,76 @@ class Transport:
         if data:
             self.on_data(data, None)
 
+    async def _tcp_connect(self) -> asyncio.StreamReader | None:
+        """One connection attempt: the reader, or None (why in `last_error`); an error that
+        retrying cannot cure (no such address here) raises OSError."""
+        ep = self.endpoint
+        try:
+            reader, writer = await asyncio.wait_for(asyncio.open_connection(ep.host, ep.port),
+                                                    TCP_CONNECT_TIMEOUT_S)
+        except TimeoutError:
+            self.last_error = f"connecting to {ep.host}:{ep.port} timed out"
+            return None
+        except OSError as exc:
+            if exc.errno not in _TCP_RETRYABLE:
+                raise
+            self.last_error = (f"connection to {ep.host}:{ep.port} refused"
+                               if exc.errno == errno.ECONNREFUSED else exc.strerror or str(exc))
+            return None
+        self._writer = writer
+        self.last_error = ""
+        self.connects += 1
+        return reader
+
+    async def _tcp_client(self, reader: asyncio.StreamReader | None) -> None:
+        """Read the connection; when it is refused or closes, reconnect with backoff."""
+        ep = self.endpoint
+        tries = 0
+        while not self._closed:
+            if reader is None:
+                await asyncio.sleep(min(TCP_RETRY_S[1], TCP_RETRY_S[0] * 2 ** min(tries, 8)))
+                tries += 1
+                try:
+                    reader = await self._tcp_connect()
+                except OSError as exc:
+                    self.last_error = exc.strerror or str(exc)
+                if reader is None:
+                    continue
+            if self.connects > 1 or tries:
+                self.on_link("connected", f"link connected ({ep.host}:{ep.port}"
+                             + (f", after {tries} attempt(s))" if tries else ")"))
+            else:
+                self.on_link("connected", "")
+            tries = 0
+            why = await self._read_stream(reader)
+            reader = None
+            if self._closed:
+                return
+            self._writer.close()
+            self.last_error = f"{ep.host}:{ep.port} {why}"
+            self.on_link("closed", f"link closed: {why}; reconnecting")
+
     async def _accept(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         if self._writer is not None and not self._writer.is_closing():
             self.on_drop("tcp_extra_client")  # one vehicle link, one client
             writer.close()
             return
         self._writer = writer
-        await self._read_stream(reader)
+        self.connects += 1
+        self.on_link("connected", "" if self.connects == 1 else "link: a client connected")
+        why = await self._read_stream(reader)
+        if self._writer is writer and not self._closed:
+            writer.close()  # gone: the next client may connect
+            self.on_link("closed", f"link closed: {why}")
 
-    async def _read_stream(self, reader: asyncio.StreamReader) -> None:
-        with contextlib.suppress(ConnectionError):
+    async def _read_stream(self, reader: asyncio.StreamReader) -> str:
+        """Feed the stream to `on_data` until it ends; says how it ended."""
+        try:
             while data := await reader.read(65536):
                 self.on_data(data, None)
+        except ConnectionError as exc:
+            return f"connection {type(exc).__name__}"
+        return "closed by the peer"
 
     def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         if self.peer is not None and addr != self.peer:
@@ -263,8 +338,14 @@ class Transport:
                 return False
             return True
         if self._writer is not None and not self._writer.is_closing():
+            if self._writer.transport.get_write_buffer_size() > TCP_TX_BUFFER_MAX:
+                self.on_drop("tx_buffer_full")  # the peer stopped reading
+                return False
             self._writer.write(data)
             return True
+        if self.endpoint.kind in ("tcp", "tcpin"):
+            self.on_drop("tx_not_connected")
+            return False
         if self._fd is not None:
             try:
                 os.write(self._fd, data)
@@ -275,6 +356,7 @@ class Transport:
 
     def close(self) -> None:
         """Close the socket / stream / device (idempotent)."""
+        self._closed = True
         if self._udp is not None and self._udp.fileno() >= 0:
             with contextlib.suppress(Exception):
                 asyncio.get_running_loop().remove_reader(self._udp.fileno())
