@@ -283,3 +283,57 @@ def test_ardupilot_lost_vehicles_honest_fraction_and_end_states(tmp_path):
     final = s["result"]["final"]
     assert final["live"] == 1 and final["within"] <= 1 / 3 + 1e-9
     assert s["result"]["stop_reason"] == "round limit"
+
+
+@pytest.mark.timeout(300)
+def test_server_started_before_the_copters_listen_connects_when_they_do(tmp_path):
+    """`mavswarm run` first, `mavswarm emulate --autopilot ardupilot` 3 s later (as when the
+    server is started with SITL instances still booting): the TCP links are refused, keep
+    trying, connect when the copters listen, and the mission flies and lands them."""
+    n = 2
+    tcp = free_ports(1)[0]
+    while not all(_port_free(tcp + 10 * i) for i in range(n)):
+        tcp = free_ports(1)[0]
+    data = yaml.safe_load((ROOT / "missions" / "ardupilot_sitl.yaml").read_text())
+    data["agents"]["count"] = n
+    data["rounds"] = 4
+    data["metrics"]["stop_at_fraction"] = False
+    data["flight"]["connect_timeout_s"] = 60.0
+    data["vehicles"]["connect"] = [f"tcp:127.0.0.1:{tcp + 10 * i}" for i in range(n)]
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(data))
+    o = data["origin"]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    server = subprocess.Popen(
+        [sys.executable, "-m", "mavswarm", "run", str(tmp_path / "m.yaml"), "--out",
+         str(tmp_path / "run"), "--quiet"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    emu = None
+    try:
+        time.sleep(3.0)
+        assert server.poll() is None, server.stdout.read()  # refused links are no error
+        emu = subprocess.Popen(
+            [sys.executable, "-m", "mavswarm", "emulate", "--autopilot", "ardupilot",
+             "--count", str(n), "--tcp-base-port", str(tcp), "--control-port",
+             str(free_ports(1)[0]), "--speed-factor", "3",
+             f"--origin={o['lat_deg']},{o['lon_deg']},{o['alt_m']}", "--spacing", "8",
+             "--udpin", "--listen-base-port", str(free_ports(1)[0])],
+            stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=env)
+        code = server.wait(240)
+        out = server.stdout.read()
+    finally:
+        for p in (server, emu):
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                try:
+                    p.wait(15)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        server.stdout.close()
+    s = summary(tmp_path / "run")
+    assert code == 0, out
+    assert s["end_states"] == {"landed": n} and s["result"]["rounds"] == 4
+    for i in range(n):
+        ev = _events(s, i)
+        assert ev[0].startswith(f"link connected (127.0.0.1:{tcp + 10 * i}, after ")
+        assert ev[1] == "connected (ardupilot)"
