@@ -337,3 +337,31 @@ def test_server_started_before_the_copters_listen_connects_when_they_do(tmp_path
         ev = _events(s, i)
         assert ev[0].startswith(f"link connected (127.0.0.1:{tcp + 10 * i}, after ")
         assert ev[1] == "connected (ardupilot)"
+
+
+@pytest.mark.timeout(240)
+def test_guided_re_entered_after_a_server_stall_gets_its_target_again(tmp_path):
+    """A server stall longer than FS_GCS_TIMEOUT (5 s; the emulator keeps failsafe time on
+    the wall clock, as a real autopilot does: here a 6 s stall) puts
+    every copter in LAND (the GCS failsafe, as seen on real ArduCopter when the first live
+    round stalled the event loop). The server re-enters GUIDED; GUIDED then holds where it is,
+    so the round's target is sent again (ArduPilot gets no setpoint stream) and the next
+    rounds are reported by every vehicle instead of timing out."""
+    def stall(t: int, _fleet) -> None:
+        if t == 2:
+            time.sleep(6.0)  # blocks the event loop: no GCS heartbeat
+
+    data = _ap_mission(3, rounds=7, flight={"takeoff_alt_m": 8.0, "heartbeat_timeout_s": 8.0,
+                                            "round_timeout_s": 10.0})
+    data["vehicles"]["emulate"]["speed_factor"] = 3.0
+    code = run_mission(parse_mission(data), tmp_path, progress=False,
+                       options=TwinOptions(land_wait_s=90.0, on_round=stall))
+    s = summary(tmp_path)
+    assert code == 0, s["message"]
+    assert s["end_states"] == {"landed": 3}
+    for i in range(3):
+        assert "guided re-entered" in _events(s, i)  # the failsafe did take them out
+        assert s["vehicles"][i]["setpoint_restreams"] >= 1  # the target, once more
+    rows = rounds_csv(tmp_path)
+    assert len(rows) == 8
+    assert all(int(r["reports"]) == 3 and int(r["stale"]) == 0 for r in rows[4:])

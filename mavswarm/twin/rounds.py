@@ -223,6 +223,20 @@ class RoundLoop:
         return rows
 
 
+def warm_core(mission: Mission) -> None:
+    """Run the core once on a dummy swarm of the mission's size (a throwaway RNG, nothing
+    kept): numba loads or compiles its kernels now, before anything flies, not in the first
+    live round, where it stalled the event loop and with it the GCS heartbeat (2.4 s quiet,
+    7.7 s on a loaded machine: ArduPilot's GCS failsafe, 5 s, put five real copters in LAND)."""
+    n = mission.agents.count
+    pos, d = np.zeros((1, n, 2)), np.ones((1, n))
+    present = np.ones((1, n), dtype=bool)
+    swarm_round(init_swarm(pos, d), pos, d, present, mission.scheme, mission.pso, BatchRng(0, 1),
+                np.zeros(1, dtype=np.int64), bounds_m=mission.size_m)
+    round_metrics(pos, np.asarray(mission.spill_m), mission.metrics.arrival_radius_m,
+                  present=present)
+
+
 def live_progress_every(mission: Mission) -> int:
     """Rounds between plain progress lines of a live run: ~5% of the limit, at most 10."""
     return max(1, min(10, -(-mission.rounds // 20)))

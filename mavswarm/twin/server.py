@@ -31,7 +31,13 @@ from mavswarm.twin.fleet_io import FleetIO, LinkOpenError
 from mavswarm.twin.fleet_round import FleetRound, RoundSpec, down, heard, settled
 from mavswarm.twin.link import Traffic
 from mavswarm.twin.results import RunFolder
-from mavswarm.twin.rounds import NoVehiclesError, RoundLoop, RoundsResult, live_progress_every
+from mavswarm.twin.rounds import (
+    NoVehiclesError,
+    RoundLoop,
+    RoundsResult,
+    live_progress_every,
+    warm_core,
+)
 from mavswarm.twin.startup import startup_failures
 from mavswarm.twin.summary import (
     RunReport,
@@ -265,6 +271,7 @@ class LiveRun:
         """Open links, then the run folder, then fly; close everything whatever happens."""
         try:
             key = self.mission.signing.secret if self.mission.signing is not None else None
+            warm_core(self.mission)  # before any link: nothing flies while numba loads
             try:
                 await self._open_links(key)
             except LinkOpenError as exc:  # nothing flew, nothing is written

@@ -94,6 +94,7 @@ class VehicleSession(SafetyMixin):
         self.commands = CommandQueue(self.sysid, self.compid, self.cfg.retry_s, self.cfg.attempts)
         self._round_ref_ms = -1
         self._last_sp_s = -math.inf
+        self._resend_target = False  # the flight mode came back (no re-stream): send the target
         self._phase_s = 0.0
         self._step_tries = 0
         self._waiting = False
@@ -266,6 +267,10 @@ class VehicleSession(SafetyMixin):
             if step is not None:
                 step(self, now)
         out = self.commands.poll(now)
+        if self._resend_target and self.target is not None and self.phase in _STREAM_PHASES:
+            self._resend_target = False
+            self.restreams += 1
+            out.append(self._setpoint(now))
         if self._params and not self.lost:
             out.extend(self._param_sets(now))
         if (self.target is not None and self.phase in _STREAM_PHASES
@@ -447,6 +452,8 @@ class VehicleSession(SafetyMixin):
             self._fail(f"disarmed in {self.ap.mode_name(self.tel.mode)} (failsafe)", now)
             return
         if self.tel.mode == self.ap.flight:
+            if self._mode_bad_since is not None and not self.ap.restream_setpoints:
+                self._resend_target = True  # GUIDED re-entered holds where it is: aim again
             self._mode_bad_since = None
             return
         if self._mode_bad_since is None:
