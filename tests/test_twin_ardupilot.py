@@ -365,3 +365,74 @@ def test_guided_re_entered_after_a_server_stall_gets_its_target_again(tmp_path):
     rows = rounds_csv(tmp_path)
     assert len(rows) == 8
     assert all(int(r["reports"]) == 3 and int(r["stale"]) == 0 for r in rows[4:])
+
+
+def _emulate_one(port: int, origin: dict, env: dict) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "mavswarm", "emulate", "--autopilot", "ardupilot", "--count", "1",
+         "--tcp-base-port", str(port), "--control-port", str(free_ports(1)[0]),
+         "--speed-factor", "3", f"--origin={origin['lat_deg']},{origin['lon_deg']},"
+         f"{origin['alt_m']}", "--udpin", "--listen-base-port", str(free_ports(1)[0])],
+        stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=env)
+
+
+@pytest.mark.timeout(300)
+def test_a_restarted_copter_is_reconnected_reconfigured_and_flies_again(tmp_path):
+    """Two emulated ArduCopters, one `mavswarm emulate` process each, over TCP; the second is
+    SIGKILLed at round 3 and started again (a fresh boot: on the ground, disarmed, nothing
+    streamed). The server's TCP link reconnects, asks again for the streams and the GCS
+    failsafe the restarted autopilot forgot, the vehicle rejoins, takes off again and flies
+    the rounds; at the end both are landed."""
+    ports = [free_ports(1)[0] for _ in range(2)]
+    data = yaml.safe_load((ROOT / "missions" / "ardupilot_sitl.yaml").read_text())
+    data["agents"]["count"] = 2
+    data["rounds"] = 100
+    data["metrics"]["stop_at_fraction"] = False
+    data["flight"]["min_live_fraction"] = 0.5
+    data["vehicles"]["connect"] = [f"tcp:127.0.0.1:{p}" for p in ports]
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(data))
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    emus = [_emulate_one(p, data["origin"], env) for p in ports]
+    out = tmp_path / "run"
+    server = None
+    try:
+        assert _wait(lambda: all(not _port_free(p) for p in ports), 30.0)
+        server = subprocess.Popen(
+            [sys.executable, "-m", "mavswarm", "run", str(tmp_path / "m.yaml"), "--out",
+             str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            env=env)
+
+        def rows() -> int:
+            path = out / "rounds.csv"
+            return len(path.read_text().splitlines()) - 1 if path.exists() else 0
+
+        assert _wait(lambda: rows() >= 3 or server.poll() is not None, 180.0)
+        assert server.poll() is None, server.stdout.read()
+        emus[1].send_signal(signal.SIGKILL)
+        emus[1].wait(10)
+        time.sleep(1.0)
+        emus[1] = _emulate_one(ports[1], data["origin"], env)
+        code = server.wait(240)
+        text = server.stdout.read()
+    finally:
+        for p in (server, *emus):
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                try:
+                    p.wait(15)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        if server is not None:
+            server.stdout.close()
+    s = summary(out)
+    assert code == 0, text
+    assert s["end_states"] == {"landed": 2} and s["lost_ever"] == 1
+    assert s["result"]["final"]["live"] == 2  # back in the rounds at the end
+    ev = _events(s, 1)
+    closed = next(k for k, e in enumerate(ev) if e.startswith("link closed"))
+    back = next(k for k, e in enumerate(ev) if e.startswith("link connected"))
+    assert closed < back < ev.index("rejoined")
+    after = ev[ev.index("rejoined"):]
+    assert "param FS_GCS_ENABLE = 5 confirmed" in after and "guided" in after
+    assert _events(s, 0).count("guided") == 1  # the other one flew on undisturbed

@@ -39,6 +39,7 @@ from mavswarm.twin.vehicle_session import is_autopilot_heartbeat
 __all__ = ["FleetIO", "LinkOpenError", "VehicleChannel"]
 OnMessage = Callable[[int, mavlink2.MAVLink_message], None]
 OnLinkNote = Callable[[int, str], None]  # (vehicle index, e.g. "link closed: ...; reconnecting")
+OnReconnect = Callable[[int], None]  # a vehicle's stream link connected again (index)
 READDRESS_S = 3.0  # a shared port's vehicle may move to a new source address after this silence
 
 
@@ -94,7 +95,8 @@ class FleetIO:
 
     `sockets`: pre-bound UDP sockets per vehicle (the embedded fleet sends to them); `peers`:
     the only address each vehicle's link accepts (None entries: learn it). `on_link_note`: what
-    happened to a vehicle's TCP stream (closed, reconnected), for its event list.
+    happened to a vehicle's TCP stream (closed, reconnected), for its event list;
+    `on_reconnect(index)`: that stream connected again after a close.
     """
 
     def __init__(
@@ -111,9 +113,11 @@ class FleetIO:
         sockets: list[socket.socket] | None = None,
         decode: frozenset[int] | None = None,
         on_link_note: OnLinkNote | None = None,
+        on_reconnect: OnReconnect | None = None,
     ) -> None:
         self.on_message = on_message
         self.on_link_note = on_link_note
+        self.on_reconnect = on_reconnect
         self.round_traffic = round_traffic
         self.signing_key = signing_key
         self.tlog = tlog
@@ -234,9 +238,12 @@ class FleetIO:
         def on_link(event: str, text: str) -> None:
             if event == "connected":
                 link.reset_stream()
-            if text and self.on_link_note is not None:
-                for ch in members:
+            for ch in members:
+                if text and self.on_link_note is not None:
                     self.on_link_note(ch.index, text)
+                if (event == "connected" and self.on_reconnect is not None
+                        and ch.transport is not None and ch.transport.connects > 1):
+                    self.on_reconnect(ch.index)
         return on_link
 
     def link_error(self, index: int) -> str:

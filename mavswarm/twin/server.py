@@ -306,7 +306,8 @@ class LiveRun:
         self.io = FleetIO(vehicles, self._on_message, round_traffic=self.traffic,
                           signing_key=key, gcs_forward=self.mission.gcs_forward,
                           compids=compids, on_gcs=self._on_gcs, sockets=self._sockets,
-                          decode=TWIN_DECODES, on_link_note=self._on_link_note)
+                          decode=TWIN_DECODES, on_link_note=self._on_link_note,
+                          on_reconnect=self._on_reconnect)
         await self.io.open()
 
     def _on_message(self, index: int, msg: mavlink2.MAVLink_message) -> None:
@@ -317,6 +318,9 @@ class LiveRun:
 
     def _on_link_note(self, index: int, text: str) -> None:
         self.fr.sessions[index].events.append((time.monotonic(), text))
+
+    def _on_reconnect(self, index: int) -> None:
+        self.fr.sessions[index].link_reconnected(time.monotonic())
 
     def _on_gcs(self, msg: mavlink2.MAVLink_message) -> None:
         self.fr.note_gcs(msg, time.monotonic())

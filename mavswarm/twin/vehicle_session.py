@@ -464,6 +464,14 @@ class VehicleSession(SafetyMixin):
             self.events.append((now, f"{name} re-entered"))
             self._set_mode(self.ap.flight, name, armed=True)
 
+    def link_reconnected(self, now: float) -> None:
+        """The stream link connected again: the autopilot may have restarted, forgetting the
+        streams and parameters it was asked for (ArduPilot then sends HEARTBEAT only), so ask
+        again; the heartbeat's rejoin decides the rest (`_recover`)."""
+        if self.ever_heard and self.phase is not Phase.DONE:
+            self._configure()
+            self._resend_target = True
+
     def _recover(self, now: float) -> None:
         """After a rejoin: go on in offboard if still flying, else start over from preflight."""
         if self.phase in (Phase.LANDING, Phase.DONE, Phase.FAILED, Phase.CONNECTING):
