@@ -192,14 +192,19 @@ def test_killed_server_is_answered_by_ardupilot_gcs_failsafe(tmp_path):
         assert all(state(i)["mode"] == "LAND" for i in range(n))
         assert time.monotonic() - t_kill > 3.0  # not before FS_GCS_TIMEOUT (sim 5 s at 3x)
     finally:
-        for p in (server, emu):
-            if p is not None and p.poll() is None:
-                p.send_signal(signal.SIGINT)
-                try:
-                    p.wait(15)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+        _stop(server, emu)
+
+
+def _stop(*procs: subprocess.Popen | None) -> None:
+    """SIGINT each process still running (it lands or stops what it runs), then kill."""
+    for p in procs:
+        if p is not None and p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            try:
+                p.wait(15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
 
 
 def _port_free(port: int) -> bool:
@@ -321,14 +326,7 @@ def test_server_started_before_the_copters_listen_connects_when_they_do(tmp_path
         code = server.wait(240)
         out = server.stdout.read()
     finally:
-        for p in (server, emu):
-            if p is not None and p.poll() is None:
-                p.send_signal(signal.SIGINT)
-                try:
-                    p.wait(15)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+        _stop(server, emu)
         server.stdout.close()
     s = summary(tmp_path / "run")
     assert code == 0, out
@@ -415,14 +413,7 @@ def test_a_restarted_copter_is_reconnected_reconfigured_and_flies_again(tmp_path
         code = server.wait(240)
         text = server.stdout.read()
     finally:
-        for p in (server, *emus):
-            if p is not None and p.poll() is None:
-                p.send_signal(signal.SIGINT)
-                try:
-                    p.wait(15)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+        _stop(server, *emus)
         if server is not None:
             server.stdout.close()
     s = summary(out)
