@@ -481,6 +481,9 @@ class VehicleSession(SafetyMixin):
             return
         self.commands.clear()
         self._preflight_ok = False
+        # readiness from fresh SYS_STATUS only: what came before the rejoin may be from before
+        # a restart (a restarted ArduCopter refused to arm for 40 s while the old bits said go)
+        self.tel.health = self.tel.present = None
         self._enter(Phase.PREFLIGHT, now)
 
 
