@@ -318,6 +318,7 @@ class VehicleSession(SafetyMixin):
             self._cmd(CMD_INTERVAL, (msg_id, interval_us), label=f"interval {msg_id}")
         self._cmd(CMD_REQUEST, (mavlink2.MAVLINK_MSG_ID_HOME_POSITION,), label="home")
         self.streams_confirmed = not self.watched_streams
+        self._stream_ref, self._stream_resends = None, 0  # judged from now on
         for name, value, ptype in self.ap.failsafe_params:
             self._params[name] = (value, ptype, -math.inf, 0)
 
@@ -484,6 +485,9 @@ class VehicleSession(SafetyMixin):
         # readiness from fresh SYS_STATUS only: what came before the rejoin may be from before
         # a restart (a restarted ArduCopter refused to arm for 40 s while the old bits said go)
         self.tel.health = self.tel.present = None
+        # a restarted autopilot forgot its streams and failsafe; the clear above dropped any
+        # request still in flight: ask again
+        self._configure()
         self._enter(Phase.PREFLIGHT, now)
 
 
