@@ -31,7 +31,13 @@ from mavswarm.twin.fleet_io import FleetIO, LinkOpenError
 from mavswarm.twin.fleet_round import FleetRound, RoundSpec, down, heard, settled
 from mavswarm.twin.link import Traffic
 from mavswarm.twin.results import RunFolder
-from mavswarm.twin.rounds import NoVehiclesError, RoundLoop, RoundsResult, live_progress_every
+from mavswarm.twin.rounds import (
+    NoVehiclesError,
+    RoundLoop,
+    RoundsResult,
+    live_progress_every,
+    warm_core,
+)
 from mavswarm.twin.startup import startup_failures
 from mavswarm.twin.summary import (
     RunReport,
@@ -280,6 +286,7 @@ class LiveRun:
         """Open links, then the run folder, then fly; close everything whatever happens."""
         try:
             key = self.mission.signing.secret if self.mission.signing is not None else None
+            warm_core(self.mission)  # before any link: nothing flies while numba loads
             try:
                 await self._open_links(key)
             except LinkOpenError as exc:  # nothing flew, nothing is written
@@ -313,7 +320,8 @@ class LiveRun:
         self.io = FleetIO(vehicles, self._on_message, round_traffic=self.traffic,
                           signing_key=key, gcs_forward=self.mission.gcs_forward,
                           compids=compids, on_gcs=self._on_gcs, sockets=self._sockets,
-                          decode=TWIN_DECODES)
+                          decode=TWIN_DECODES, on_link_note=self._on_link_note,
+                          on_reconnect=self._on_reconnect)
         await self.io.open()
 
     def _wave(self) -> int:
@@ -328,6 +336,12 @@ class LiveRun:
         fr.handle(index, msg, time.monotonic())
         if fr.in_round and not fr.awaited:
             self.wake.set()
+
+    def _on_link_note(self, index: int, text: str) -> None:
+        self.fr.sessions[index].events.append((time.monotonic(), text))
+
+    def _on_reconnect(self, index: int) -> None:
+        self.fr.sessions[index].link_reconnected(time.monotonic())
 
     def _on_gcs(self, msg: mavlink2.MAVLink_message) -> None:
         self.fr.note_gcs(msg, time.monotonic())
@@ -452,7 +466,11 @@ class LiveRun:
         await self.until(lambda _: fr.all(heard), f.connect_timeout_s,
                          report=self._phases("start-up"))
         now = time.monotonic()
-        fr.give_up(heard, f"never answered within {f.connect_timeout_s:g} s", now)
+        for s in fr.sessions:
+            if not heard(s):  # a TCP link says why (e.g. "connection ... refused")
+                why = self.io.link_error(s.index)
+                s.give_up(f"never answered within {f.connect_timeout_s:g} s"
+                          + (f" ({why})" if why else ""), now)
         n_heard = sum(s.ever_heard for s in fr.sessions)
         if n_heard < need:  # do not arm anything: the swarm cannot fly as planned
             raise MissionAbortError(EXIT_BAD_INPUT, startup_failures(fr.sessions, n_heard, need,
