@@ -50,26 +50,6 @@ def fast_ids() -> frozenset[int]:
     return frozenset(mid for mid, p in _PLANS.items() if p is not None)
 
 
-def decode_datagram(data: bytes) -> list | None:
-    """Every message of a datagram that holds only well-formed unsigned MAVLink 2 frames of
-    fast ids, in order; None if anything in it is otherwise (the caller then parses it the
-    slow way and counts what is wrong)."""
-    out = []
-    i, n = 0, len(data)
-    while i < n:
-        if data[i] != 0xFD or i + 12 > n or data[i + 2]:
-            return None
-        size = 12 + data[i + 1]
-        if i + size > n:
-            return None
-        m = decode_frame(data, i, size, data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
-        if m is NOT_FAST or m is BAD_CRC:
-            return None
-        out.append(m)
-        i += size
-    return out
-
-
 def decode_frame(data: bytes, i: int, size: int, msgid: int):
     """The message in `data[i:i + size]`, an unsigned MAVLink 2 frame of `msgid` whose header
     the caller checked (magic 0xFD, incompat flags 0, `size` = 12 + payload length); or

@@ -7,7 +7,7 @@ import random
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavswarm.fastdecode import BAD_CRC, NOT_FAST, decode_datagram, decode_frame, fast_ids
+from mavswarm.fastdecode import BAD_CRC, NOT_FAST, decode_frame, fast_ids
 
 _RANGES = {"B": (0, 255), "b": (-128, 127), "H": (0, 65535), "h": (-32768, 32767),
            "I": (0, 2**32 - 1), "i": (-2**31, 2**31 - 1), "Q": (0, 2**64 - 1),
@@ -84,20 +84,3 @@ def test_bad_crc_and_messages_left_to_pymavlink() -> None:
         == NOT_FAST
     assert decode_frame(bytes(frame), 0, len(frame), 60000) == NOT_FAST
 
-
-def test_datagram_fast_only_when_every_frame_is_clean() -> None:
-    src = mavlink2.MAVLink(None, 7, 1)
-    a = bytes(mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(src))
-    b = bytes(mavlink2.MAVLink_set_position_target_global_int_message(
-        0, 1, 1, 5, 0xDF8, 473977420, 85455940, 10.0, 0, 0, 0, 0, 0, 0, 0, 0).pack(src))
-    msgs = decode_datagram(a + b)
-    assert [m.get_type() for m in msgs] == ["HEARTBEAT", "SET_POSITION_TARGET_GLOBAL_INT"]
-    assert msgs[1].lat_int == 473977420 and msgs[1].alt == 10.0
-    assert decode_datagram(a + b[:-1]) is None  # truncated
-    assert decode_datagram(a + b"\x00" + b) is None  # junk between frames
-    bad = bytearray(b)
-    bad[-1] ^= 1
-    assert decode_datagram(a + bytes(bad)) is None  # bad CRC: the slow path counts it
-    gps = bytes(mavlink2.MAVLink_gps_status_message(1, bytes(20), bytes(20), bytes(20),
-                                                    bytes(20), bytes(20)).pack(src))
-    assert decode_datagram(gps) is None  # arrays: pymavlink's

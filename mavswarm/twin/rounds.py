@@ -171,15 +171,20 @@ class RoundLoop:
 
     async def _collect(self, timeout_s: float) -> FleetSnapshot:
         """Wait for the round to end (the fleet round's own deadline ends it); with a lockstep
-        emulator, ask again every `READVANCE_S` while reports are missing (its time stands
-        still otherwise, e.g. after a vehicle fell back to HOLD inside a jump)."""
+        emulator, ask again when reports are missing and none came in for `READVANCE_S` (its
+        time stands still otherwise, e.g. after a vehicle fell back to HOLD inside a jump;
+        while reports still come in, the server is only behind reading them, and another
+        jump's telemetry would bury it further)."""
         end = self.clock() + timeout_s + 1.0
+        awaited = self.fleet.awaited
         while True:
             left = end - self.clock()
             step = min(left, READVANCE_S) if self.on_begin is not None else left
             if await self.wait(self.fleet.round_done, max(step, 0.0)) or left <= step:
                 break
-            self.on_begin()
+            if self.fleet.awaited >= awaited:  # no report in the last READVANCE_S
+                self.on_begin()
+            awaited = self.fleet.awaited
         return self.fleet.end_round(self.clock())
 
     # ---- records ------------------------------------------------------------------------
@@ -235,6 +240,20 @@ class RoundLoop:
                          snap.d_hat_m[0, i], bool(snap.present[0, i]), self.targets[0, i, 0],
                          self.targets[0, i, 1]))
         return rows
+
+
+def warm_core(mission: Mission) -> None:
+    """Run the core once on a dummy swarm of the mission's size (a throwaway RNG, nothing
+    kept): numba loads or compiles its kernels now, before anything flies, not in the first
+    live round, where it stalled the event loop and with it the GCS heartbeat (2.4 s quiet,
+    7.7 s on a loaded machine: ArduPilot's GCS failsafe, 5 s, put five real copters in LAND)."""
+    n = mission.agents.count
+    pos, d = np.zeros((1, n, 2)), np.ones((1, n))
+    present = np.ones((1, n), dtype=bool)
+    swarm_round(init_swarm(pos, d), pos, d, present, mission.scheme, mission.pso, BatchRng(0, 1),
+                np.zeros(1, dtype=np.int64), bounds_m=mission.size_m)
+    round_metrics(pos, np.asarray(mission.spill_m), mission.metrics.arrival_radius_m,
+                  present=present)
 
 
 def live_progress_every(mission: Mission) -> int:

@@ -32,7 +32,13 @@ from mavswarm.twin.fleet_io import FleetIO, LinkOpenError
 from mavswarm.twin.fleet_round import FleetRound, RoundSpec, down, heard, settled
 from mavswarm.twin.link import Traffic
 from mavswarm.twin.results import RunFolder
-from mavswarm.twin.rounds import NoVehiclesError, RoundLoop, RoundsResult, live_progress_every
+from mavswarm.twin.rounds import (
+    NoVehiclesError,
+    RoundLoop,
+    RoundsResult,
+    live_progress_every,
+    warm_core,
+)
 from mavswarm.twin.startup import startup_failures
 from mavswarm.twin.summary import (
     RunReport,
@@ -47,6 +53,7 @@ from mavswarm.twin.vehicle_session import TWIN_DECODES, SessionConfig, VehicleSe
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_NOT_DOWN = 0, 1, 2, 3
 EXIT_SIGINT, EXIT_SIGTERM = 130, 143
+STARTUP_WAVE, COUPLED_STARTUP_WAVE = 50, 200
 # streams the twin does not use are turned off on its link (per link, PX4 keeps other links)
 UNUSED_STREAMS = (30, 31, 32, 36, 83, 85, 87, 105, 132, 141, 147, 331, 24, 242)
 # what a GCS on the forward port shows beyond positions: kept on (Hz) when gcs_forward is set
@@ -65,14 +72,15 @@ class TwinOptions:
     None: 5 Hz, lowered for big fast emulated fleets, see `telemetry_rate_hz`);
     land_wait_s: landing timeout (wall), None = the mission's flight.land_timeout_s;
     startup_timeout_s: wall-clock cap on bringing the swarm up; startup_wave: at most this many
-    vehicles between ARM and OFFBOARD at once (0 = all); stream_off: also turn off the
+    vehicles between ARM and OFFBOARD at once (0 = all; None = 50, or 200 for the embedded
+    client-coupled lockstep, which answers every command at once); stream_off: also turn off the
     streams the twin does not read (on its own link only).
     """
 
     telemetry_hz: float | None = None
     land_wait_s: float | None = None
     startup_timeout_s: float = 300.0
-    startup_wave: int = 50
+    startup_wave: int | None = None
     tick_s: float = 0.02
     stream_off: bool = True
     on_round: Callable[[int, object], None] | None = None  # (round, fleet or None): tests' faults
@@ -140,6 +148,8 @@ def layer_alt_m(mission: Mission, index: int) -> float:
 
 
 TELEMETRY_BUDGET_MSGS_S = 20_000.0  # position + reading messages per wall second, all vehicles
+SETPOINT_BUDGET_MSGS_S = 2_000.0  # setpoint re-streams per wall second, all vehicles
+PX4_MIN_SETPOINT_HZ = 2.5  # PX4 leaves OFFBOARD below ~2 Hz (COM_OF_LOSS_T, 1 s by default)
 
 
 def telemetry_rate_hz(mission: Mission, opts: TwinOptions) -> float:
@@ -155,6 +165,17 @@ def telemetry_rate_hz(mission: Mission, opts: TwinOptions) -> float:
         return 5.0
     per_hz = 2 * mission.agents.count * em.speed_factor  # position + reading, wall msgs/s per Hz
     return max(0.5, min(5.0, TELEMETRY_BUDGET_MSGS_S / per_hz))
+
+
+def restream_rate_hz(mission: Mission) -> float:
+    """How often a vehicle's setpoint is re-sent between rounds (server clock):
+    `flight.setpoint_rate_hz`, lowered for big fleets so that all of them together stay within
+    SETPOINT_BUDGET_MSGS_S, but never below PX4_MIN_SETPOINT_HZ (or the mission's own rate, if
+    lower). A thousand vehicles at 10 Hz would be 10,000 frames a second to encode and send
+    while nothing changes; each round's new setpoints go out at once whatever this rate."""
+    hz = mission.flight.setpoint_rate_hz
+    fleet = SETPOINT_BUDGET_MSGS_S / max(1, mission.agents.count)
+    return min(hz, max(PX4_MIN_SETPOINT_HZ, fleet))
 
 
 def stream_plan(mission: Mission, opts: TwinOptions) -> tuple[tuple[int, float], ...]:
@@ -184,7 +205,7 @@ def session_config(mission: Mission, index: int, opts: TwinOptions) -> SessionCo
     streams = () if preset else stream_plan(mission, opts)
     return SessionConfig(
         layer_alt_m=layer_alt_m(mission, index), arrival_tolerance_m=f.arrival_tolerance_m,
-        setpoint_rate_hz=f.setpoint_rate_hz, heartbeat_timeout_s=f.heartbeat_timeout_s,
+        setpoint_rate_hz=restream_rate_hz(mission), heartbeat_timeout_s=f.heartbeat_timeout_s,
         virtual_sensor=mission.sensor.source == "virtual", streams=streams)
 
 
@@ -283,6 +304,7 @@ class LiveRun:
         """Open links, then the run folder, then fly; close everything whatever happens."""
         try:
             key = self.mission.signing.secret if self.mission.signing is not None else None
+            warm_core(self.mission)  # before any link: nothing flies while numba loads
             try:
                 await self._open_links(key)
             except LinkOpenError as exc:  # nothing flew, nothing is written
@@ -311,20 +333,33 @@ class LiveRun:
         sessions = [VehicleSession(i, sysid or 0, session_config(self.mission, i, self.opts),
                                    compid=compids[i])
                     for i, (_, sysid) in enumerate(vehicles)]
-        self.fr = FleetRound(sessions, RoundSpec.from_mission(self.mission,
-                                                              self.opts.startup_wave),
+        self.fr = FleetRound(sessions, RoundSpec.from_mission(self.mission, self._wave()),
                              stream_counts=self._stream_counts)
         self.io = FleetIO(vehicles, self._on_message, round_traffic=self.traffic,
                           signing_key=key, gcs_forward=self.mission.gcs_forward,
                           compids=compids, on_gcs=self._on_gcs, sockets=self._sockets,
-                          decode=TWIN_DECODES)
+                          decode=TWIN_DECODES, on_link_note=self._on_link_note,
+                          on_reconnect=self._on_reconnect)
         await self.io.open()
+
+    def _wave(self) -> int:
+        """How many vehicles may be between ARM and OFFBOARD at once (TwinOptions)."""
+        if self.opts.startup_wave is not None:
+            return self.opts.startup_wave
+        em = self.mission.vehicles.emulate
+        return COUPLED_STARTUP_WAVE if em is not None and em.coupled else STARTUP_WAVE
 
     def _on_message(self, index: int, msg: mavlink2.MAVLink_message) -> None:
         fr = self.fr
         fr.handle(index, msg, time.monotonic())
         if fr.in_round and not fr.awaited:
             self.wake.set()
+
+    def _on_link_note(self, index: int, text: str) -> None:
+        self.fr.sessions[index].events.append((time.monotonic(), text))
+
+    def _on_reconnect(self, index: int) -> None:
+        self.fr.sessions[index].link_reconnected(time.monotonic())
 
     def _on_gcs(self, msg: mavlink2.MAVLink_message) -> None:
         self.fr.note_gcs(msg, time.monotonic())
@@ -460,7 +495,11 @@ class LiveRun:
         await self.until(lambda _: fr.all(heard), f.connect_timeout_s,
                          report=self._phases("start-up"))
         now = time.monotonic()
-        fr.give_up(heard, f"never answered within {f.connect_timeout_s:g} s", now)
+        for s in fr.sessions:
+            if not heard(s):  # a TCP link says why (e.g. "connection ... refused")
+                why = self.io.link_error(s.index)
+                s.give_up(f"never answered within {f.connect_timeout_s:g} s"
+                          + (f" ({why})" if why else ""), now)
         n_heard = sum(s.ever_heard for s in fr.sessions)
         if n_heard < need:  # do not arm anything: the swarm cannot fly as planned
             raise MissionAbortError(EXIT_BAD_INPUT, startup_failures(fr.sessions, n_heard, need,
