@@ -90,20 +90,6 @@ class RoundLoop:
         self.on_begin = on_begin
         self.on_round = on_round  # optional hook called with t after each recorded round
 
-    def warm_up(self) -> None:
-        """Run the core's kernels once on a throwaway copy of round 0 (nothing recorded, the
-        mission's random streams untouched): the first call of a compiled kernel in a fresh
-        process loads numba's cache, ~1-3 s, which start-up then hides (LiveRun runs this in a
-        thread while the vehicles come up)."""
-        m = self.m
-        pos = self.start_xy[None, :, :].copy()
-        d = np.hypot(pos[..., 0] - m.spill_m[0], pos[..., 1] - m.spill_m[1])
-        present = np.ones(d.shape, dtype=bool)
-        state = init_swarm(pos, d)
-        swarm_round(state, pos, d, present, m.scheme, m.pso, BatchRng(m.seed + 1, 1),
-                    np.zeros(1, dtype=np.int64), bounds_m=m.size_m)
-        round_metrics(pos, np.asarray(m.spill_m), m.metrics.arrival_radius_m, present=present)
-
     # ---- loop ---------------------------------------------------------------------------
     async def run(self) -> RoundsResult:
         """Initial reports, then rounds until the limit, the stop criterion or the budget."""

@@ -265,7 +265,6 @@ class LiveRun:
         self.urls: list[str] = []
         self._sockets = None
         self.lockstep = None  # emulated.LockstepControl of a coupled embedded fleet
-        self._warm: asyncio.Task | None = None  # RoundLoop.warm_up in a thread
         self.exit_code: int | None = None
         self.message = ""
         self.stop_reason = ""
@@ -443,8 +442,6 @@ class LiveRun:
         code = EXIT_FAILED
         async with asyncio.TaskGroup() as tg:
             poller = tg.create_task(self._poll_forever())
-            # the core's first call (numba's cache) overlaps start-up; awaited before round 0
-            self._warm = tg.create_task(asyncio.to_thread(self._warm_up))
             try:
                 code = await self._fly_guarded()
             finally:
@@ -453,15 +450,6 @@ class LiveRun:
                 finally:
                     poller.cancel()
                     self.exit_code = self._judge_landing(code)
-
-    def _warm_up(self) -> Exception | None:
-        """RoundLoop.warm_up (a thread); returns its failure, never raises (a failed task would
-        make the TaskGroup cancel the landing): `_fly` raises it before round 0."""
-        try:
-            self.loop.warm_up()
-        except Exception as exc:
-            return exc
-        return None
 
     def _vehicle_clock(self) -> Callable[[], float] | None:
         """rounds.csv's vehicle_time_s: the emulator's sim time (real time and speed-factor
@@ -514,9 +502,6 @@ class LiveRun:
             raise MissionAbortError(EXIT_BAD_INPUT, startup_failures(fr.sessions, live, need,
                                                                      "ready", self.urls))
         self.stage = "the round loop"
-        failed = await self._warm
-        if failed is not None:
-            raise failed
         try:
             await self.loop.run()
         except NoVehiclesError as exc:
