@@ -380,11 +380,11 @@ def test_a_restarted_copter_is_reconnected_reconfigured_and_flies_again(tmp_path
     SIGKILLed at round 3 and started again (a fresh boot: on the ground, disarmed, nothing
     streamed). The server's TCP link reconnects, asks again for the streams and the GCS
     failsafe the restarted autopilot forgot, the vehicle rejoins, takes off again and flies
-    the rounds; at the end both are landed."""
+    the rounds with the other one (a round with both live); Ctrl-C then lands both."""
     ports = [free_ports(1)[0] for _ in range(2)]
     data = yaml.safe_load((ROOT / "missions" / "ardupilot_sitl.yaml").read_text())
     data["agents"]["count"] = 2
-    data["rounds"] = 100
+    data["rounds"] = 5000
     data["metrics"]["stop_at_fraction"] = False
     data["flight"]["min_live_fraction"] = 0.5
     data["vehicles"]["connect"] = [f"tcp:127.0.0.1:{p}" for p in ports]
@@ -408,18 +408,25 @@ def test_a_restarted_copter_is_reconnected_reconfigured_and_flies_again(tmp_path
         assert server.poll() is None, server.stdout.read()
         emus[1].send_signal(signal.SIGKILL)
         emus[1].wait(10)
+        killed_at = rows()
         time.sleep(1.0)
         emus[1] = _emulate_one(ports[1], data["origin"], env)
-        code = server.wait(240)
+
+        def both_live_again() -> bool:
+            return any(r.get("live") == "2" for r in rounds_csv(out)[killed_at + 3:])
+
+        rejoined = _wait(lambda: both_live_again() or server.poll() is not None, 180.0)
+        assert rejoined and server.poll() is None, "not back in the rounds"
+        server.send_signal(signal.SIGINT)
+        code = server.wait(120)
         text = server.stdout.read()
     finally:
         _stop(server, *emus)
         if server is not None:
             server.stdout.close()
     s = summary(out)
-    assert code == 0, text
+    assert code == 130, text
     assert s["end_states"] == {"landed": 2} and s["lost_ever"] == 1
-    assert s["result"]["final"]["live"] == 2  # back in the rounds at the end
     ev = _events(s, 1)
     closed = next(k for k, e in enumerate(ev) if e.startswith("link closed"))
     back = next(k for k, e in enumerate(ev) if e.startswith("link connected"))
