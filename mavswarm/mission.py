@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from mavswarm.core.channel import MAX_LATENCY_MS
 from mavswarm.core.plume import Plume
 from mavswarm.core.pso import PsoParams
 from mavswarm.core.schemes import SchemeConfig
@@ -204,15 +205,35 @@ class ConnectSpec:
 
 
 @dataclass(frozen=True)
+class LinkSpec:
+    """The vehicle links' own impairment for schemes whose exchange the core models (bs, d2d,
+    plug-ins): the companion link, lossless unless set (`mavswarm.twin.radio`). For dt the
+    link is the scheme's radio: `scheme.channel` applies to it instead."""
+
+    loss: float = 0.0
+    latency_ms: float = 0.0
+    jitter_ms: float = 0.0
+
+    def __post_init__(self) -> None:
+        within("vehicles.link.loss", self.loss, 0, 1)
+        within("vehicles.link.latency_ms", self.latency_ms, 0, MAX_LATENCY_MS)
+        within("vehicles.link.jitter_ms", self.jitter_ms, 0, self.latency_ms)
+
+
+@dataclass(frozen=True)
 class VehiclesSpec:
-    """Where the vehicles are: `emulate` (default) or `connect` (a list of real autopilots)."""
+    """Where the vehicles are: `emulate` (default) or `connect` (a list of real autopilots);
+    `link`: the impairment of their links for bs / d2d (null: a clean wire)."""
 
     emulate: EmulateSpec | None = None
     connect: tuple[ConnectSpec, ...] = ()
+    link: LinkSpec | None = None
 
     def __post_init__(self) -> None:
         if self.emulate is not None and self.connect:
             raise MissionError("vehicles: give either 'emulate' or 'connect', not both")
+        if self.emulate is None and not self.connect:  # e.g. only `link:` given
+            object.__setattr__(self, "emulate", EmulateSpec())
 
 
 @dataclass(frozen=True)
@@ -255,6 +276,9 @@ class Mission:
         if self.scheme.kind == "d2d" and self.scheme.budget_per_round is not None:
             _check(self.agents.count <= 400, "scheme.budget_per_round",
                    self.scheme.budget_per_round, "is supported for d2d up to 400 agents")
+        if self.scheme.kind == "dt" and self.vehicles.link is not None:
+            raise MissionError("vehicles.link: for scheme dt each vehicle link is the scheme's "
+                               "radio: set scheme.channel (loss, latency_ms, jitter_ms) instead")
         self._check_memory()
         if self.gcs_forward is not None:
             _check_url("gcs_forward", self.gcs_forward)

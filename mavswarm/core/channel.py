@@ -4,6 +4,10 @@ Each transmission is lost independently with probability `loss`. For D2D the los
 grow with distance: per transmission p(d) = loss + (edge_loss - loss) * (d / r)^2 for a link
 of length d <= r, so `edge_loss` is reached at the edge of the coverage radius r. A lost
 transmission is still spent; a multi-leg inquiry delivers only if all its legs arrive.
+
+`latency_ms` / `jitter_ms` act on the live wire only (`mavswarm.twin.radio`: each frame is
+delayed by latency + U(-jitter, +jitter)); the offline round is synchronous, so they do not
+change its outcome.
 """
 
 from __future__ import annotations
@@ -20,12 +24,15 @@ class ChannelConfig:
 
     loss: float = 0.0
     d2d_edge_loss: float | None = None
+    latency_ms: float = 0.0
+    jitter_ms: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("loss", "d2d_edge_loss"):
             value = getattr(self, name)
             if value is not None and not 0.0 <= value <= 1.0:
                 raise ValueError(f"channel.{name} must be within [0, 1], got {value!r}")
+        check_delay("channel", self.latency_ms, self.jitter_ms)
 
     @property
     def edge_loss_or_nan(self) -> float:
@@ -43,6 +50,20 @@ class ChannelConfig:
             return np.asarray(self.loss, dtype=float)
         frac = np.clip(np.asarray(distance_m, dtype=float) / radius_m, 0.0, 1.0) ** 2
         return self.loss + (self.d2d_edge_loss - self.loss) * frac
+
+
+MAX_LATENCY_MS = 10_000.0
+
+
+def check_delay(section: str, latency_ms: float, jitter_ms: float) -> None:
+    """latency_ms in [0, MAX_LATENCY_MS], jitter_ms in [0, latency_ms] (ValueError naming the
+    key otherwise; NaN fails both)."""
+    if not 0.0 <= latency_ms <= MAX_LATENCY_MS:
+        raise ValueError(f"{section}.latency_ms must be within [0, {MAX_LATENCY_MS:g}], got "
+                         f"{latency_ms!r}")
+    if not 0.0 <= jitter_ms <= latency_ms:
+        raise ValueError(f"{section}.jitter_ms must be within [0, latency_ms = {latency_ms:g}], "
+                         f"got {jitter_ms!r}")
 
 
 def delivered(uniform: np.ndarray, leg_loss: np.ndarray | float, legs: int) -> np.ndarray:

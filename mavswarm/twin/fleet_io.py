@@ -12,6 +12,7 @@ the vehicle's autopilot (`compid`, 1 unless configured), are counted and dropped
 counter. Every accepted frame goes to the tlog (both directions) and, for what vehicles send,
 to the GCS; what the GCS sends goes to the vehicle its target_system names (0 or no target:
 every vehicle), re-signed on signed links, and is reported to `on_gcs` (the twins note it).
+With a `radio` plan every vehicle link runs through its own radio (`mavswarm.twin.radio`).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mavswarm.signing import enable_signing
 from mavswarm.twin.link import RX, TX, Link, Traffic
+from mavswarm.twin.radio import RadioPlan
 from mavswarm.twin.tlog import TlogWriter
 from mavswarm.twin.transport import (
     Address,
@@ -107,8 +109,10 @@ class FleetIO:
         on_gcs: Callable[[mavlink2.MAVLink_message], None] | None = None,
         sockets: list[socket.socket] | None = None,
         decode: frozenset[int] | None = None,
+        radio: RadioPlan | None = None,
     ) -> None:
         self.on_message = on_message
+        self.radio = radio
         self.round_traffic = round_traffic
         self.signing_key = signing_key
         self.tlog = tlog
@@ -196,7 +200,8 @@ class FleetIO:
 
         sock = self._sockets[ch.index] if self._sockets is not None else None
         ch.link, ch.forwarder = link, self._forwarder()
-        ch.transport = Transport(ep, on_data, link.drop, sock=sock)
+        radio = self.radio.link([ch.index]) if self.radio is not None else None
+        ch.transport = Transport(ep, on_data, link.drop, sock=sock, radio=radio)
         await self._start(ch.transport, ch.traffic, url)
 
     async def _open_shared(self, url: str, ep: Endpoint, members: list[VehicleChannel]) -> None:
@@ -216,7 +221,10 @@ class FleetIO:
                 self._deliver(ch, m)
             return link.last_accepted
 
-        transport = Transport(ep, on_data, link.drop, multi=multi)
+        plan, idx = self.radio, [ch.index for ch in members]
+        transport = Transport(ep, on_data, link.drop, multi=multi,
+                              radio=plan.link(idx) if plan is not None and not multi else None,
+                              radio_for=plan.factory(idx) if plan is not None and multi else None)
         for ch in members:
             ch.link, ch.transport, ch.shared_link = link, transport, True
             ch.forwarder = self._forwarder()
@@ -270,6 +278,8 @@ class FleetIO:
         """Close every transport (idempotent)."""
         for t in self.transports:
             t.close()
+        if self.radio is not None:
+            self.radio.close()
         if self.gcs is not None:
             self.gcs.close()
         if self._sockets is not None:

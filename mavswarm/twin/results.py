@@ -16,11 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
+from mavswarm.twin.radio import FIELDS as RADIO_FIELDS
+
 ROUND_FIELDS = (
     "round", "wall_s", "vehicle_time_s", "live", "reports", "stale", "mean_m", "median_m",
     "within", "model_tx", "model_tx_cum", "decision_rx", "decision_tx", "decision_msgs",
     "decision_bytes", "rx_msgs", "rx_bytes", "tx_msgs", "tx_bytes", "background_msgs",
     "background_bytes", "dropped", "skipped", "timed_out",
+    *RADIO_FIELDS,  # the radio's frames (blank when the links are a clean wire)
 )
 TRAJ_FIELDS = ("round", "vehicle", "sysid", "x_m", "y_m", "alt_m", "d_hat_m", "present",
                "target_x_m", "target_y_m")

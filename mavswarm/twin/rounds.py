@@ -17,6 +17,10 @@ after them (for `dt` that is the scheme's own radio traffic, 2I per round). Ever
 (telemetry streams, setpoint re-streams, heartbeats, command handshakes) is background.
 For `d2d` and `bs` the exchange between UAVs is emulated by the core from the scheme's
 rules; the server-to-vehicle MAVLink link then stands for the vehicle's companion computer.
+When the links run through a radio (`mavswarm.twin.radio`: dt's lossy or delayed channel,
+`vehicles.link`), decision messages are measured frame by frame instead: the frames that
+carried the round's reports and setpoints, every lost try included; rounds.csv then also has
+the radio's sent / delivered / lost frames per direction, decision and background.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ from mavswarm.progress import Progress
 from mavswarm.twin.emulated import start_positions_xy
 from mavswarm.twin.frames import geodetic_to_xy, xy_to_geodetic
 from mavswarm.twin.link import RX, TX, Traffic
+from mavswarm.twin.radio import core_scheme
 from mavswarm.twin.results import RunFolder
 from mavswarm.twin.twins import Twins
 
@@ -95,6 +100,7 @@ class RoundLoop:
         self.round_starts: list[float] = []  # clock time at which round t began (0: start-up)
         self.vehicle_clock = lambda: time.monotonic() - self.t0  # sim time when emulated
         self.on_round = None  # optional hook called with t after each recorded round
+        self.scheme = core_scheme(mission)  # dt on a lossy wire: the wire loses the frames
 
     # ---- snapshot -----------------------------------------------------------------------
     def snapshot(self) -> Snapshot:
@@ -143,7 +149,7 @@ class RoundLoop:
             if m.metrics.stop_at_fraction and self.result.final["within"] >= m.metrics.fraction:
                 self.result.stop_reason = "stop criterion"
                 break
-            out = swarm_round(state, snap.pos_m, snap.d_hat_m, snap.present, m.scheme, m.pso,
+            out = swarm_round(state, snap.pos_m, snap.d_hat_m, snap.present, self.scheme, m.pso,
                               self.rng, spent, bounds_m=m.size_m)
             if not out.executed[0]:
                 self.result.stop_reason = "budget spent"
@@ -153,6 +159,8 @@ class RoundLoop:
             self.round_starts.append(self.twins.clock.now())
             self.traffic.msgs.clear()
             self.traffic.drops.clear()
+            if self.twins.io.radio is not None:
+                self.twins.io.radio.new_round()
             sent = self._send_targets(out.target_m, out.move & snap.live)
             snap = await self._collect(self.twins.live())
             self._record(t, snap, model_tx=int(out.tx[0]), setpoints=sent)
@@ -234,24 +242,34 @@ class RoundLoop:
         if self.result.reached_round is None and final["within"] >= self.m.metrics.fraction:
             self.result.reached_round = t
         reports = int(snap.present.sum())
-        dec_msgs = reports + setpoints[0]
+        dec_rx, dec_tx = reports, setpoints[0]
         dec_bytes = snap.report_bytes + setpoints[1]
-        self.result.decision_msgs += dec_msgs if t > 0 else 0
         rx, tx = self.traffic.total(RX), self.traffic.total(TX)
+        bg_msgs = bg_bytes = None
+        radio = self.twins.io.radio
+        radio_row = radio.round.fields() if radio is not None else {}
+        if radio is not None:  # measured on the wire, lost tries included
+            dec_rx, dec_tx = radio_row["up_decision_sent"], radio_row["down_decision_sent"]
+            dec_bytes = radio.round.decision_bytes()
+            bg_msgs = radio_row["up_background_sent"] + radio_row["down_background_sent"]
+            bg_bytes = radio.round.background_bytes()
+        dec_msgs = dec_rx + dec_tx
+        self.result.decision_msgs += dec_msgs if t > 0 else 0
         row = {
             "round": t, "wall_s": time.monotonic() - self.t0,
             "vehicle_time_s": self.vehicle_clock(),
             "live": int(snap.live.sum()), "reports": reports,
             "stale": int((snap.live & ~snap.present).sum()), **final,
             "model_tx": model_tx, "model_tx_cum": self.result.model_tx,
-            "decision_rx": reports, "decision_tx": setpoints[0], "decision_msgs": dec_msgs,
+            "decision_rx": dec_rx, "decision_tx": dec_tx, "decision_msgs": dec_msgs,
             "decision_bytes": dec_bytes, "rx_msgs": rx[0], "rx_bytes": rx[1], "tx_msgs": tx[0],
-            "tx_bytes": tx[1], "background_msgs": rx[0] + tx[0] - dec_msgs,
-            "background_bytes": rx[1] + tx[1] - dec_bytes,
+            "tx_bytes": tx[1],
+            "background_msgs": rx[0] + tx[0] - dec_msgs if bg_msgs is None else bg_msgs,
+            "background_bytes": rx[1] + tx[1] - dec_bytes if bg_bytes is None else bg_bytes,
             "dropped": sum(self.traffic.drops.values()),
             "skipped": sum(1 for s in self.twins.sessions
                            if s.ready and s.stale_rounds >= STALE_SKIP_ROUNDS),
-            "timed_out": int(self.timed_out) if t > 0 else 0,
+            "timed_out": int(self.timed_out) if t > 0 else 0, **radio_row,
         }
         self.folder.add_round(row, self._traj_rows(t, snap))
         if self.tlog is not None:

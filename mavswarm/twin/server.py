@@ -30,6 +30,7 @@ from mavswarm.signing import unsigned_warning
 from mavswarm.twin.fleet_io import FleetIO, LinkOpenError
 from mavswarm.twin.frames import mission_origin
 from mavswarm.twin.link import Traffic
+from mavswarm.twin.radio import check_live_link, radio_plan
 from mavswarm.twin.results import RunFolder
 from mavswarm.twin.rounds import NoVehiclesError, RoundLoop, RoundsResult, live_progress_every
 from mavswarm.twin.startup import startup_failures
@@ -103,8 +104,9 @@ def run_mission(mission: Mission, out_dir: Path, progress: bool = True,
                 options: TwinOptions | None = None) -> int:
     """Fly `mission` live and write its run folder to `out_dir`; returns the exit code.
     Raises MissionError (nothing opened, nothing written) when its altitude layers exceed
-    flight.max_alt_m."""
+    flight.max_alt_m, or a link's round trip cannot fit in a round."""
     mission.flight.check_layers(mission.agents.count)
+    check_live_link(mission)
     return asyncio.run(_run(mission, Path(out_dir), progress, options or TwinOptions()))
 
 
@@ -253,7 +255,8 @@ class _Context:
         twins.io = FleetIO(vehicles, twins.on_message, round_traffic=self.traffic,
                            signing_key=key, gcs_forward=self.mission.gcs_forward,
                            compids=compids, on_gcs=twins.on_gcs_message,
-                           sockets=self._sockets, decode=TWIN_DECODES)
+                           sockets=self._sockets, decode=TWIN_DECODES,
+                           radio=radio_plan(self.mission, sessions))
         await twins.io.open()
 
     def _compids(self) -> list[int]:

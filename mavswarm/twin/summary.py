@@ -33,6 +33,7 @@ def vehicle_story(ctx: _Context) -> list[dict]:
                      "result": r.result, "attempts": r.attempts}
                     for r in s.commands.log if r.result != "ACCEPTED"]
         traffic = ch.traffic if ch is not None else Traffic()
+        radio = twins.io.radio.by_vehicle.get(s.index) if twins.io and twins.io.radio else None
         out.append({
             "index": s.index, "sysid": s.sysid, "url": ctx.urls[s.index] if ctx.urls else None,
             "phase": s.phase.value, "end_state": ctx.end_states.get(s.index, s.end_state()),
@@ -44,6 +45,7 @@ def vehicle_story(ctx: _Context) -> list[dict]:
             "rx": dict(zip(("msgs", "bytes"), traffic.total(RX), strict=True)),
             "tx": dict(zip(("msgs", "bytes"), traffic.total(TX), strict=True)),
             "drops": dict(traffic.drops),
+            "radio": radio.tally.fields() if radio is not None else None,
         })
     return out
 
@@ -67,17 +69,23 @@ def traffic_totals(ctx: _Context) -> dict:
     decision_bytes = sum(r["decision_bytes"] for r in rows if r["round"] > 0)
     n_rx, b_rx = total.total(RX)
     n_tx, b_tx = total.total(TX)
+    radio = twins.io.radio if twins is not None and twins.io is not None else None
+    background = n_rx + n_tx - decision
+    if radio is not None:  # measured on the wire: what the vehicles sent, lost frames too
+        f = radio.total.fields()
+        background = f["up_background_sent"] + f["down_background_sent"]
     return {
         "by_type": total.as_dict(),
         "rx_msgs": n_rx, "rx_bytes": b_rx, "tx_msgs": n_tx, "tx_bytes": b_tx,
         "decision_msgs": decision, "decision_bytes": decision_bytes,
-        "background_msgs": n_rx + n_tx - decision,
+        "background_msgs": background,
         "background": _background(total, decision_rx, decision_tx),
         "model_tx": ctx.result.model_tx if ctx.loop is None else ctx.loop.result.model_tx,
         "dropped": sum(total.drops.values()),
         "gcs_forwarded_frames": twins.io.gcs_frames if twins and twins.io else 0,
         "gcs_to_vehicle_frames": twins.io.gcs_to_vehicles if twins and twins.io else 0,
         "tlog_frames": ctx.tlog.frames if ctx.tlog is not None else 0,
+        "radio": radio.summary() if radio is not None else None,
     }
 
 

@@ -12,6 +12,10 @@ URLs, pymavlink or MAVSDK style (`udpin:H:P` and `udpin://H:P` are the same):
   (raw termios, no pyserial).
 Hosts are IPv4 addresses or `localhost` (no name lookups at run time); anything else is
 rejected when the mission loads, naming the URL.
+
+The radio (`mavswarm.twin.radio`): a transport given a `radio` (or, on a shared UDP port, a
+`radio_for(address)` factory) passes every frame through it, both directions: lost, delayed,
+counted. It sits here, below the codec, so it works unchanged against real autopilots.
 """
 
 from __future__ import annotations
@@ -26,6 +30,10 @@ import termios
 import tty
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from mavswarm.twin.radio import LinkRadio
 
 # 0 keeps the OS default (about 200 kB). Deliberately small: when a fast fleet outruns the
 # server, the kernel drops the oldest telemetry instead of queueing seconds of stale positions
@@ -128,6 +136,71 @@ def open_error(url: str, ep: Endpoint, exc: OSError) -> LinkOpenError:
     return LinkOpenError(f"cannot open the vehicle link {url}: {why}")
 
 
+# ---- frames (for the radio: each frame is lost or delayed on its own) ---------------------
+def frame_size(data: bytes | bytearray, i: int) -> int:
+    """Length of the MAVLink frame starting at data[i] (0: no magic there; may exceed the
+    data when the frame is incomplete)."""
+    magic = data[i]
+    n = len(data) - i
+    if magic == 0xFD:
+        if n < 3:
+            return n + 1
+        return 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+    if magic == 0xFE:
+        return 8 + data[i + 1] if n >= 2 else n + 1
+    return 0
+
+
+def split_datagram(data: bytes) -> list[bytes]:
+    """The frames of one datagram; bytes that are not a frame (junk, a truncated tail) come
+    out as chunks of their own, for the codec to count."""
+    out: list[bytes] = []
+    n, i = len(data), 0
+    while i < n:
+        size = frame_size(data, i)
+        if size == 0:
+            j = i + 1
+            while j < n and data[j] not in (0xFD, 0xFE):
+                j += 1
+            out.append(data[i:j])
+            i = j
+            continue
+        end = min(n, i + size)
+        out.append(data if i == 0 and end == n else data[i:end])
+        i = end
+    return out
+
+
+class StreamFramer:
+    """Cuts a byte stream (TCP, serial) into frames, keeping an incomplete tail."""
+
+    def __init__(self) -> None:
+        self.buf = bytearray()
+
+    def feed(self, data: bytes) -> list[bytes]:
+        """Append `data`; return every complete frame (and junk chunk) now available."""
+        buf = self.buf
+        buf += data
+        out: list[bytes] = []
+        i, n = 0, len(buf)
+        while i < n:
+            size = frame_size(buf, i)
+            if size == 0:
+                j = i + 1
+                while j < n and buf[j] not in (0xFD, 0xFE):
+                    j += 1
+                out.append(bytes(buf[i:j]))
+                i = j
+            elif i + size <= n:
+                out.append(bytes(buf[i:i + size]))
+                i += size
+            else:
+                break
+        del buf[:i]
+        return out
+
+
+
 # datagrams read per readiness callback: one event-loop pass each otherwise, but all open UDP
 # links share one budget per pass, so a thousand links cannot starve timers and signals
 _RX_BUDGET = 1024
@@ -137,11 +210,17 @@ _open_udp_links = [0]
 class Transport:
     """One open link: feeds received bytes (and, for UDP, the sender) to `on_data`;
     `send(bytes[, addr])` writes them out. `multi`: a UDP port serving many senders (no peer
-    lock; the caller answers each at its own address). `sock`: an already bound UDP socket."""
+    lock; the caller answers each at its own address). `sock`: an already bound UDP socket.
+    `radio` / `radio_for(address)`: the link's radio (module docstring)."""
 
     def __init__(self, endpoint: Endpoint, on_data: OnData, on_drop: OnDrop | None = None,
-                 multi: bool = False, sock: socket.socket | None = None) -> None:
+                 multi: bool = False, sock: socket.socket | None = None,
+                 radio: LinkRadio | None = None,
+                 radio_for: Callable[[Address], LinkRadio] | None = None) -> None:
         self.endpoint = endpoint
+        self.radio = radio
+        self.radio_for = radio_for
+        self._framer = StreamFramer() if radio is not None else None
         self.on_data = on_data
         self.on_drop = on_drop or (lambda _kind: None)
         self.multi = multi
@@ -222,7 +301,13 @@ class Transport:
             self.on_drop("serial_error")
             return
         if data:
+            self._stream_data(data)
+
+    def _stream_data(self, data: bytes) -> None:
+        if self.radio is None:
             self.on_data(data, None)
+        else:
+            self.radio.uplink(self._framer.feed(data), lambda f: self.on_data(f, None))
 
     async def _accept(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         if self._writer is not None and not self._writer.is_closing():
@@ -235,19 +320,36 @@ class Transport:
     async def _read_stream(self, reader: asyncio.StreamReader) -> None:
         with contextlib.suppress(ConnectionError):
             while data := await reader.read(65536):
-                self.on_data(data, None)
+                self._stream_data(data)
 
     def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         if self.peer is not None and addr != self.peer:
             self.on_drop("foreign_address")
             return
+        radio = self.radio if self.radio_for is None else self.radio_for(addr)
+        if radio is None:
+            self._accept_datagram(data, addr)
+        else:
+            radio.uplink(split_datagram(data), lambda f: self._accept_datagram(f, addr))
+
+    def _accept_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         accepted = self.on_data(data, addr)
         if self.peer is None and accepted and not self.multi:
             self.peer = addr
 
     def send(self, data: bytes, addr: Address | None = None) -> bool:
         """Write `data` (to `addr` on a multi-sender UDP port); False (counted as a drop) when
-        there is nobody to send to yet."""
+        there is nobody to send to yet. Through a radio: True once the radio has it (lost or
+        delayed frames included)."""
+        radio = self.radio
+        if self.radio_for is not None and addr is not None:
+            radio = self.radio_for(addr)
+        if radio is not None:
+            radio.downlink(split_datagram(data), lambda f: self._send_now(f, addr))
+            return True
+        return self._send_now(data, addr)
+
+    def _send_now(self, data: bytes, addr: Address | None) -> bool:
         if self._udp is not None:
             dest = addr if addr is not None else self.peer
             if dest is None or self._udp.fileno() < 0:
@@ -274,7 +376,10 @@ class Transport:
         return False
 
     def close(self) -> None:
-        """Close the socket / stream / device (idempotent)."""
+        """Close the socket / stream / device (idempotent); frames still in flight on the
+        radio are dropped."""
+        if self.radio is not None:
+            self.radio.close()
         if self._udp is not None and self._udp.fileno() >= 0:
             with contextlib.suppress(Exception):
                 asyncio.get_running_loop().remove_reader(self._udp.fileno())

@@ -205,13 +205,23 @@ class VehicleSession(SafetyMixin):
         self._waiting = False
 
     def _at_target(self, boot_ms: int) -> bool:
+        t = self.tel
+        return self.reaches_target(t.lat_deg, t.lon_deg, t.alt_m, t.speed_m_s, boot_ms)
+
+    def reaches_target(self, lat: float, lon: float, alt_m: float, speed_m_s: float,
+                       boot_ms: int) -> bool:
+        """Whether a fix (position, speed, boot time) counts as this round's arrival."""
         if self.target is None or boot_ms <= self._round_ref_ms:
             return False
-        t = self.tel
-        d = horizontal_distance_m(t.lat_deg, t.lon_deg, self.target[0], self.target[1])
-        dz = abs(t.alt_m - (t.home_alt_m + self.cfg.layer_alt_m))
+        d = horizontal_distance_m(lat, lon, self.target[0], self.target[1])
+        dz = abs(alt_m - (self.tel.home_alt_m + self.cfg.layer_alt_m))
         return (d <= self.cfg.arrival_tolerance_m and dz <= max(1.0, self.cfg.arrival_tolerance_m)
-                and t.speed_m_s <= self.cfg.settle_speed_m_s)
+                and speed_m_s <= self.cfg.settle_speed_m_s)
+
+    @property
+    def awaiting_report(self) -> bool:
+        """A round is open and its report has not come yet."""
+        return self._waiting
 
     def _setpoint(self, now: float) -> mavlink2.MAVLink_message:
         self._last_sp_s = now
