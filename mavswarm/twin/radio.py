@@ -20,8 +20,9 @@ link, direction), so a link's fate depends on its own frames only.
 Accounting (`RadioTally`): every frame is counted once, when the channel resolves it (sent
 by the server: at send time; sent by the vehicle: when it would arrive), as sent and then
 delivered or lost, split into decision and background frames:
-- downlink decision frames: the setpoint frames carrying a target this vehicle has not been
-  delivered yet (the round's first setpoint and its re-streams until one gets through);
+- downlink decision frames: the setpoint frames carrying the round's new target until one
+  gets through (the round's setpoint and its re-streams; later re-streams, and those of a
+  vehicle holding its target, are background);
 - uplink decision frames: the frames that could carry the round's report (the reading after
   the vehicle has arrived, or for the virtual sensor the position at the target), until one
   gets through and becomes the report;
@@ -110,8 +111,9 @@ def msgid_of(frame: bytes) -> int:
     return -1
 
 
-def _setpoint_target(frame: bytes) -> tuple[int, bytes] | None:
-    """(target_system, lat/lon/alt bytes) of a SET_POSITION_TARGET_GLOBAL_INT frame."""
+def setpoint_target(frame: bytes) -> tuple[int, bytes] | None:
+    """(target_system, lat/lon/alt bytes) of a SET_POSITION_TARGET_GLOBAL_INT frame, else
+    None."""
     if msgid_of(frame) != _SETPOINT_ID or frame[0] != 0xFD:
         return None
     payload = bytes(frame[10:10 + frame[1]]).ljust(53, b"\0")  # MAVLink 2 trims zeros
@@ -227,20 +229,24 @@ class LinkRadio:
     """The radio of one vehicle link (or of one remote address on a shared port).
 
     `uplink(frames, deliver)`: frames the vehicle sent, each lost or handed to
-    `deliver(frame)` after its delay; `downlink(frame, write)`: a frame the server sends.
+    `deliver(frame)` after its delay; `downlink(frames, write)`: frames the server sends.
     `is_report(frame)` says (just before delivery) whether an uplink frame could carry the
-    round's report. Counts go to every tally in `tallies`.
+    round's report; `order_of(target_sysid, lat/lon/alt bytes)` names the order a setpoint
+    carries (default: its target), so that the tries of one order until it gets through are
+    its decision frames. Counts go to this link's tally and every tally in `tallies`.
     """
 
     def __init__(self, imp: Impairment, seed: int, link: int, tallies: Sequence[RadioTally],
-                 is_report: Callable[[bytes], bool] | None = None) -> None:
+                 is_report: Callable[[bytes], bool] | None = None,
+                 order_of: Callable[[int, bytes], object] | None = None) -> None:
         self.imp = imp
         self.tally = RadioTally()
         self.tallies = (self.tally, *tallies)
         self.is_report = is_report or (lambda _frame: False)
+        self.order_of = order_of or (lambda _sysid, where: where)
         self._up = _Direction(imp, link_seed(seed, link, UP))
         self._down = _Direction(imp, link_seed(seed, link, DOWN))
-        self._delivered_target: dict[int, bytes] = {}  # target sysid -> last target through
+        self._delivered: dict[int, object] = {}  # target sysid -> last order through
         self._delayed = imp.latency_s > 0 or imp.jitter_s > 0
 
     def _count(self, direction: str, decision: bool, lost: bool, nbytes: int) -> None:
@@ -272,12 +278,12 @@ class LinkRadio:
         for frame in frames:
             lost = d.lost()
             decision = False
-            sp = _setpoint_target(frame)
+            sp = setpoint_target(frame)
             if sp is not None:
-                target, where = sp
-                decision = self._delivered_target.get(target) != where
+                order = self.order_of(*sp)
+                decision = self._delivered.get(sp[0]) != order
                 if decision and not lost:
-                    self._delivered_target[target] = where
+                    self._delivered[sp[0]] = order
             self._count(DOWN, decision, lost, len(frame))
             if lost:
                 continue
@@ -302,15 +308,19 @@ class RadioPlan:
     open (one per remote address on a shared UDP port); the round and run tallies.
 
     `report_tap(indices, frame)`: whether `frame` could carry the round's report of one of
-    the vehicles `indices` of the link (see `carries_report`).
+    the vehicles `indices` of the link (see `carries_report`); `order_tap(indices, sysid,
+    where)`: the order a setpoint to `sysid` carries (see `order_tap`).
     """
 
     def __init__(self, imp: Impairment, seed: int, source: str = "",
-                 report_tap: Callable[[Sequence[int], bytes], bool] | None = None) -> None:
+                 report_tap: Callable[[Sequence[int], bytes], bool] | None = None,
+                 order_tap: Callable[[Sequence[int], int, bytes], object] | None = None,
+                 ) -> None:
         self.imp = imp
         self.seed = seed
         self.source = source
         self.report_tap = report_tap
+        self.order_tap = order_tap
         self.round = RadioTally()
         self.total = RadioTally()
         self.radios: list[LinkRadio] = []
@@ -318,11 +328,12 @@ class RadioPlan:
 
     def link(self, indices: Sequence[int]) -> LinkRadio:
         """A new radio for a link serving vehicles `indices`."""
-        tap = self.report_tap
+        tap, otap = self.report_tap, self.order_tap
         members = tuple(indices)
         is_report = (lambda frame: tap(members, frame)) if tap is not None else None
+        order_of = (lambda sysid, where: otap(members, sysid, where)) if otap else None
         radio = LinkRadio(self.imp, self.seed, len(self.radios), (self.round, self.total),
-                          is_report)
+                          is_report, order_of)
         self.radios.append(radio)
         if len(members) == 1:
             self.by_vehicle[members[0]] = radio
@@ -396,12 +407,24 @@ def report_tap(sessions: Sequence) -> Callable[[Sequence[int], bytes], bool]:
     return tap
 
 
+def order_tap(sessions: Sequence) -> Callable[[Sequence[int], int, bytes], object]:
+    """`RadioPlan.order_tap` over the twins' sessions: a setpoint carries (vehicle, number of
+    the order the round loop gave it); start-up and landing setpoints are order 0."""
+    def tap(indices: Sequence[int], sysid: int, where: bytes) -> object:
+        for i in indices:
+            s = sessions[i]
+            if len(indices) == 1 or s.sysid == sysid:
+                return (i, s.orders)
+        return where
+    return tap
+
+
 def radio_plan(mission, sessions: Sequence) -> RadioPlan | None:
     """The mission's radio plan, or None when every link is a clean wire."""
     imp, source = link_impairment(mission)
     if not imp.active:
         return None
-    return RadioPlan(imp, mission.seed, source, report_tap(sessions))
+    return RadioPlan(imp, mission.seed, source, report_tap(sessions), order_tap(sessions))
 
 
 def check_live_link(mission) -> None:

@@ -74,6 +74,7 @@ class VehicleSession(SafetyMixin):
     may_arm: bool = True  # the start-up pacer's token (`Twins` hands them out in waves)
     stale_rounds: int = 0  # consecutive live rounds without a fresh report
     streams_confirmed: bool = False  # the streams turned off were seen to stop
+    orders: int = 0  # rounds that gave this vehicle a new setpoint (the radio's accounting)
 
     def __post_init__(self) -> None:
         self.commands = CommandQueue(self.sysid, self.compid, self.cfg.retry_s, self.cfg.attempts)
@@ -197,6 +198,7 @@ class VehicleSession(SafetyMixin):
         self._waiting = True
         if target is None or self.target is None:
             return None
+        self.orders += 1
         return self._setpoint(now)
 
     def _make_report(self, reading: float | None, boot_ms: int, nbytes: int) -> None:
