@@ -84,11 +84,24 @@ KEYS: dict[str, Doc] = {
                                   "400 agents); null = none", "null or >= 0", (-1,)),
     "scheme.budget_total": _d("total transmissions of a run: it stops when its next round "
                               "would exceed this; null = none", "null or >= 0", (-1,)),
-    "scheme.channel.loss": _d("probability that one transmission is lost (still spent)",
-                              "0 .. 1", (-0.1, 1.5)),
+    "scheme.channel.loss": _d("probability that one transmission is lost (still spent). "
+                              "Offline a transmission is one leg of the scheme's model (dt: "
+                              "an uplink report or a downlink move; bs/d2d: a leg of an "
+                              "inquiry); live, for dt, it is one MAVLink frame on a vehicle "
+                              "link, either direction (docs/twin.md)", "0 .. 1", (-0.1, 1.5)),
     "scheme.channel.retries": _d("dt only: tries per leg (uplink report, downlink move) within "
                                  "a round, each a transmission; a leg is lost if all fail "
-                                 "(p = loss^retries)", "1 .. 16", (0, 17, 2.5)),
+                                 "(p = loss^retries). Offline only: it models the live wire's "
+                                 "streams, which re-send a lost frame within the round (5 "
+                                 "matches the live runs at loss 0.2-0.4, docs/twin.md)",
+                                 "1 .. 16", (0, 17, 2.5)),
+    "scheme.channel.latency_ms": _d("live only: each MAVLink frame on a dt vehicle link is "
+                                    "delayed this long (wall clock; the offline round is "
+                                    "synchronous and ignores it)", "0 .. 10000",
+                                    (-1, 10001)),
+    "scheme.channel.jitter_ms": _d("live only: each frame's delay is latency_ms + U(-jitter, "
+                                   "+jitter); frames may then overtake each other",
+                                   "0 .. latency_ms", (-1,)),
     "scheme.params": _d("a plug-in scheme's own parameters (a mapping, validated by the "
                         "scheme; see docs/schemes.md); null for d2d / bs / dt",
                         "null or a mapping"),
@@ -136,6 +149,16 @@ KEYS: dict[str, Doc] = {
                                     "true | false", ("fast",)),
     "vehicles.emulate.physics_hz": _d("emulator: physics steps per simulated second", GT0),
     "vehicles.emulate.gps_noise_m": _d("emulator: GPS position noise sigma", GE0),
+    "vehicles.link": _d("bs / d2d / plug-in schemes, live: the vehicle links' own impairment "
+                        "(the companion link; the core models the UAV exchange); null = a "
+                        "clean wire. For dt the link is the radio: use scheme.channel",
+                        "null or a mapping (refused for dt)"),
+    "vehicles.link.loss": _d("live: probability that one MAVLink frame is lost, each direction",
+                             "0 .. 1", (-0.1, 1.5)),
+    "vehicles.link.latency_ms": _d("live: delay of each frame (wall clock)", "0 .. 10000",
+                                   (-1, 10001)),
+    "vehicles.link.jitter_ms": _d("live: each frame's delay is latency_ms + U(-jitter, +jitter)",
+                                  "0 .. latency_ms", (-1,)),
     "vehicles.connect": _d("real autopilots instead of the emulator: one entry per agent, a URL "
                            "string or {url, sysid}", "list of agents.count entries"),
     "vehicles.connect[].url": _d("pymavlink-style link URL: udpin:, udpout:, tcp:, or a serial "
@@ -160,7 +183,7 @@ KEYS: dict[str, Doc] = {
 }
 
 UNITS = (("_m2_s", "m^2/s"), ("_g_s", "g/s"), ("_m_s", "m/s"), ("_hz", "Hz"), ("_deg", "deg"),
-         ("_m", "m"), ("_s", "s"))
+         ("_ms", "ms"), ("_m", "m"), ("_s", "s"))
 UNIT_OVERRIDES = {"pso.v_max_m": "m per round", "scheme.budget_per_round": "transmissions",
                   "scheme.budget_total": "transmissions", "rounds": "rounds",
                   "flight.altitude_step_m": "m", "origin.alt_m": "m AMSL",

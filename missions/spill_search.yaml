@@ -34,7 +34,9 @@ scheme:
   k: 1                  # bs inquiries per agent per round (null = all others)
   budget_per_round: null
   budget_total: null
-  channel: {loss: 0.0, d2d_edge_loss: null, retries: 1}   # per-transmission loss; dt tries per leg
+  channel: {loss: 0.0, d2d_edge_loss: null, retries: 1, latency_ms: 0.0, jitter_ms: 0.0}
+                        # per-transmission loss; offline dt tries per leg; live, for dt, the
+                        # vehicle links carry this loss, latency and jitter (docs/twin.md)
   params: null          # a plug-in scheme's own parameters (docs/schemes.md)
 
 metrics:
@@ -60,6 +62,8 @@ flight:                  # live flights only
 vehicles:
   emulate: {speed_factor: 20.0, lockstep: false, physics_hz: 50.0, gps_noise_m: 0.0}
   # connect: ["udpin:127.0.0.1:14540", ...]   # real autopilots instead (see missions/px4_sitl.yaml)
+  # link: {loss: 0.0, latency_ms: 0.0, jitter_ms: 0.0}   # bs/d2d only (default null: a clean
+  #   companion link); for dt the vehicle links carry scheme.channel instead
 
 gcs_forward: null        # e.g. "udpout:127.0.0.1:14550" to watch the swarm in QGroundControl
 signing_key_file: null   # MAVLink 2 signing on every link: a 0600 file of 64 hex digits

@@ -19,7 +19,9 @@ from mavswarm.mission_reference import KEYS, flatten, render, schema_keys
 
 ROOT = Path(__file__).resolve().parents[1]
 SPILL = ROOT / "missions" / "spill_search.yaml"
-ALTERNATIVES = ("vehicles.connect",)  # spill_search flies the emulator; connect is commented
+# spill_search flies the emulator (connect is commented) under dt (vehicles.link, for bs/d2d
+# only, is commented)
+ALTERNATIVES = ("vehicles.connect", "vehicles.link")
 
 
 def test_docs_mission_md_is_generated_from_the_schema() -> None:
@@ -81,6 +83,7 @@ def test_spill_search_shows_every_key_with_its_default() -> None:
     assert expected - set(shown) == set(), "keys missing from spill_search.yaml"
     assert set(shown) - set(keys) == set(), "spill_search.yaml has keys the schema lacks"
     assert "# connect:" in text  # the alternative to `emulate` is shown, commented out
+    assert "# link: {loss: 0.0, latency_ms: 0.0, jitter_ms: 0.0}" in text  # bs / d2d only
     exceptions = _declared_exceptions(text)
     differ = {k for k in expected if shown[k] != keys[k].default}
     assert differ == set(exceptions), "non-default keys must be exactly those the header names"

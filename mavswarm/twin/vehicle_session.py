@@ -134,6 +134,8 @@ class VehicleSession(SafetyMixin):
         if msg.time_boot_ms + 10_000 < t.pos_boot_ms:  # the vehicle rebooted
             self._round_ref_ms = -1
             t.reading_boot_ms = -1
+        elif msg.time_boot_ms < t.pos_boot_ms:  # an older fix overtaken on the wire (jitter)
+            return
         t.lat_deg, t.lon_deg = msg.lat * 1e-7, msg.lon * 1e-7
         t.alt_m, t.rel_alt_m = msg.alt * 1e-3, msg.relative_alt * 1e-3
         t.speed_m_s = math.hypot(msg.vx, msg.vy) * 0.01
