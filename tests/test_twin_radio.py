@@ -20,6 +20,7 @@ from mavswarm.twin.radio import (
     RadioTally,
     core_scheme,
     link_impairment,
+    radio_plan,
 )
 from mavswarm.twin.server import run_mission
 from mavswarm.twin.transport import StreamFramer, Transport, parse_url, split_datagram
@@ -143,6 +144,7 @@ def test_mission_keys_pick_the_wire_and_refuse_hostile_values():
     assert core_scheme(m).channel.loss == 0.0  # the wire loses dt's frames, not the core
     m = parse_mission({**base, "scheme": {"kind": "bs", "channel": {"loss": 0.3}}})
     assert link_impairment(m)[0] == Impairment()  # bs: the companion link is clean ...
+    assert radio_plan(m, []) is None  # (no radio at all: the wire is untouched)
     assert core_scheme(m).channel.loss == 0.3  # ... and the core models the UAV exchange
     m = parse_mission({**base, "scheme": {"kind": "d2d"},
                        "vehicles": {"link": {"loss": 0.1, "latency_ms": 20}}})
@@ -227,3 +229,89 @@ def _drain(sock: socket.socket) -> list[int]:
         except BlockingIOError:
             return out
         out.append(seq_of(data))
+
+
+def test_a_shared_port_gives_every_vehicle_address_its_own_radio():
+    """Three vehicles behind one udpin port, each from its own address: one radio each (lost
+    frames counted per vehicle), what arrives is what its radio delivered."""
+    from mavswarm.twin.fleet_io import FleetIO
+    from mavswarm.twin.link import RX, Link, Traffic
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    url = f"udpin:127.0.0.1:{port}"
+    plan = RadioPlan(Impairment(loss=0.5), seed=4)
+    io = FleetIO([(url, None)] * 3, lambda i, m: None, round_traffic=Traffic(), radio=plan)
+    senders = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3)]
+    hbs = [Link(src_system=k + 1, src_component=1).pack(
+        mavlink2.MAVLink_heartbeat_message(2, 12, 1, 0, 3, 3)) for k in range(3)]
+
+    async def main() -> None:
+        await io.open()
+        try:
+            for _ in range(300):
+                for k, sock in enumerate(senders):
+                    sock.sendto(hbs[k], ("127.0.0.1", port))
+                await asyncio.sleep(0.001)
+            for _ in range(100):
+                if plan.total.frames(UP, False)[0] >= 900:
+                    break
+                await asyncio.sleep(0.02)
+        finally:
+            io.close()
+
+    try:
+        asyncio.run(main())
+    finally:
+        for sock in senders:
+            sock.close()
+    assert len(plan.radios) == 3  # one per sender address
+    for radio in plan.radios:
+        sent, delivered, lost = radio.tally.frames(UP, False)
+        assert sent == 300 and 110 <= lost <= 190  # 150 +- 4.6 sd
+    for k, ch in enumerate(io.channels):
+        got = ch.traffic.msgs[(RX, "HEARTBEAT")][0]
+        assert got in {r.tally.frames(UP, False)[1] for r in plan.radios}, (k, got)
+    assert sum(ch.traffic.msgs[(RX, "HEARTBEAT")][0] for ch in io.channels) == \
+        plan.total.frames(UP, False)[1]
+
+
+def test_a_tcp_stream_is_framed_before_the_radio():
+    """A TCP link whose bytes arrive in 7-byte pieces: the radio still sees whole frames (each
+    kept or lost whole), and what the codec gets decodes frame for frame."""
+    plan = RadioPlan(Impairment(loss=0.3, latency_s=0.005), seed=2)
+    frames = [frame(i) for i in range(400)]
+    got: list[int] = []
+
+    def on_data(data: bytes, _addr) -> int:
+        got.append(seq_of(data))  # one whole frame per call
+        return 1
+
+    async def main() -> None:
+        async def serve(_reader, writer):
+            blob = b"".join(frames)
+            for i in range(0, len(blob), 7):
+                writer.write(blob[i:i + 7])
+                await writer.drain()
+            await asyncio.sleep(0.3)
+            writer.close()
+
+        server = await asyncio.start_server(serve, "127.0.0.1", 0)
+        port = server.sockets[0].getsockname()[1]
+        t = Transport(parse_url(f"tcp:127.0.0.1:{port}"), on_data, radio=plan.link([0]))
+        await t.open()
+        try:
+            for _ in range(200):
+                if plan.total.frames(UP, False)[0] >= 400:
+                    break
+                await asyncio.sleep(0.01)
+            await asyncio.sleep(0.05)
+        finally:
+            t.close()
+            server.close()
+
+    asyncio.run(main())
+    sent, delivered, lost = plan.total.frames(UP, False)
+    assert sent == 400 and len(got) == delivered and 80 <= lost <= 160  # 120 +- 4.4 sd
+    assert got == sorted(got)

@@ -108,3 +108,29 @@ def test_live_dt_with_200_ms_latency_and_jitter_still_converges(tmp_path):
     assert min(np.diff(walls)) >= 0.3
     assert all(r["up_decision_lost"] == r["down_decision_lost"] == 0 for r in rows)
     assert all(v["end_state"] == "landed" for v in s["vehicles"])
+
+
+@pytest.mark.timeout(600)
+def test_bs_keeps_its_core_channel_and_the_companion_link_carries_vehicles_link(tmp_path):
+    """bs: the core models the UAV exchange with its own channel (loss 0.3: still 4 model
+    transmissions per inquiry, lost or not), and the vehicle links carry `vehicles.link`
+    (loss 0.2, 20 ms): the radio counts and loses their frames."""
+    m = parse_mission({
+        "name": "radio-bs", "seed": 3, "rounds": 6, "agents": {"count": 4},
+        "scheme": {"kind": "bs", "k": 1, "channel": {"loss": 0.3}},
+        "flight": {"takeoff_alt_m": 4.0, "altitude_step_m": 1.0, "round_timeout_s": 10.0,
+                   "heartbeat_timeout_s": 5.0, "connect_timeout_s": 20.0},
+        "vehicles": {"emulate": {"speed_factor": 30.0, "lockstep": True},
+                     "link": {"loss": 0.2, "latency_ms": 20.0}},
+    })
+    out = tmp_path / "run"
+    assert run_mission(m, out, progress=False, options=OPTS) == 0
+    s, rows = flown(out)
+    radio = s["traffic"]["radio"]
+    assert radio["from"] == "vehicles.link" and radio["impairment"]["loss"] == 0.2
+    assert radio["impairment"]["latency_ms"] == pytest.approx(20.0)
+    assert len(rows) == 6 and all(r["model_tx"] == 4 * 4 for r in rows)
+    sent = sum(r["up_background_sent"] + r["down_background_sent"] for r in rows)
+    lost = sum(r["up_background_lost"] + r["down_background_lost"] for r in rows)
+    assert sent > 500 and abs(lost / sent - 0.2) <= 0.05
+    assert all(v["radio"]["up_background_sent"] > 0 for v in s["vehicles"])

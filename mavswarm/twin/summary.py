@@ -85,8 +85,19 @@ def traffic_totals(ctx: _Context) -> dict:
         "gcs_forwarded_frames": twins.io.gcs_frames if twins and twins.io else 0,
         "gcs_to_vehicle_frames": twins.io.gcs_to_vehicles if twins and twins.io else 0,
         "tlog_frames": ctx.tlog.frames if ctx.tlog is not None else 0,
-        "radio": radio.summary() if radio is not None else None,
+        "radio": _radio(radio, rows),
     }
+
+
+def _radio(radio, rows: list[dict]) -> dict | None:
+    """The radio's impairment and frame totals, plus the mean per round (rounds >= 1)."""
+    if radio is None:
+        return None
+    out = radio.summary()
+    flown = [r for r in rows if r["round"] > 0]
+    out["per_round_mean"] = {k: sum(r[k] for r in flown) / len(flown)
+                             for k in out["frames"]} if flown else {}
+    return out
 
 
 def _background(total: Traffic, decision_rx: int, decision_tx: int) -> dict[str, int]:
