@@ -101,6 +101,7 @@ class RoundLoop:
         self.vehicle_clock = lambda: time.monotonic() - self.t0  # sim time when emulated
         self.on_round = None  # optional hook called with t after each recorded round
         self.scheme = core_scheme(mission)  # dt on a lossy wire: the wire loses the frames
+        self.radio = None  # the links' RadioPlan when they run through a radio (server sets it)
 
     # ---- snapshot -----------------------------------------------------------------------
     def snapshot(self) -> Snapshot:
@@ -159,8 +160,8 @@ class RoundLoop:
             self.round_starts.append(self.twins.clock.now())
             self.traffic.msgs.clear()
             self.traffic.drops.clear()
-            if self.twins.io.radio is not None:
-                self.twins.io.radio.new_round()
+            if self.radio is not None:
+                self.radio.new_round()
             sent = self._send_targets(out.target_m, out.move & snap.live)
             snap = await self._collect(self.twins.live())
             self._record(t, snap, model_tx=int(out.tx[0]), setpoints=sent)
@@ -246,7 +247,7 @@ class RoundLoop:
         dec_bytes = snap.report_bytes + setpoints[1]
         rx, tx = self.traffic.total(RX), self.traffic.total(TX)
         bg_msgs = bg_bytes = None
-        radio = self.twins.io.radio
+        radio = self.radio
         radio_row = radio.round.fields() if radio is not None else {}
         if radio is not None:  # measured on the wire, lost tries included
             dec_rx, dec_tx = radio_row["up_decision_sent"], radio_row["down_decision_sent"]

@@ -285,6 +285,7 @@ class _Context:
                               self.progress, tlog=self.tlog)
         if self.fleet is not None:
             self.loop.vehicle_clock = lambda: self.fleet.sim_time_s
+        self.loop.radio = twins.io.radio
         if self.opts.on_round is not None:
             self.loop.on_round = lambda t: self.opts.on_round(t, self.fleet)
         ticker = asyncio.create_task(twins.tick_forever())
