@@ -1,7 +1,7 @@
 """Live DT over a lossy radio beside the offline model at the same loss.
 
     python bench/radio_live_vs_offline.py [--loss 0.2 0.4] [--agents 6] [--seeds 1]
-        [--retries 5] [--latency-ms 0] [--runs 400]
+        [--retries 5] [--latency-ms 0] [--runs 400] [--keep DIR]
 
 For each loss: one live run per seed on the embedded emulator (the radio on the real MAVLink
 frames, `mavswarm.twin.radio`) and `simulate` of the same mission with `retries: 1` (the
@@ -37,7 +37,13 @@ def live(mission, out: Path) -> dict:
     s = json.loads((out / "summary.json").read_text())
     with open(out / "rounds.csv") as fh:
         rows = [r for r in csv.DictReader(fh) if int(r["round"]) > 0]
-    cols = [c for c in rows[0] if c.startswith(("up_", "down_"))] if rows else []
+    for r in rows:  # a clean wire has no radio columns: count its decision frames as such
+        if r["up_decision_sent"] == "":
+            r.update(up_decision_sent=r["decision_rx"], up_decision_delivered=r["decision_rx"],
+                     down_decision_sent=r["decision_tx"],
+                     down_decision_delivered=r["decision_tx"])
+    cols = [c for c in rows[0] if c.startswith(("up_", "down_")) and rows[0][c] != ""] \
+        if rows else []
     per_round = {c: float(np.mean([int(r[c]) for r in rows])) for c in cols}
     legs_up = sum(int(r["up_decision_delivered"]) for r in rows)
     legs_down = sum(int(r["down_decision_delivered"]) for r in rows)
@@ -73,12 +79,16 @@ def main() -> None:
     ap.add_argument("--retries", type=int, default=5)
     ap.add_argument("--latency-ms", type=float, default=0.0)
     ap.add_argument("--runs", type=int, default=400)
+    ap.add_argument("--keep", help="keep each live run folder under this folder")
     a = ap.parse_args()
     for loss in a.loss:
         for seed in a.seeds:
             m = radio_mission(loss, seed, a.agents, latency_ms=a.latency_ms)
-            with tempfile.TemporaryDirectory() as tmp:
-                lv = live(m, Path(tmp) / "run")
+            if a.keep:
+                lv = live(m, Path(a.keep) / f"loss{loss}_seed{seed}")
+            else:
+                with tempfile.TemporaryDirectory() as tmp:
+                    lv = live(m, Path(tmp) / "run")
             plain = offline(m, a.runs)
             redundant = offline(radio_mission(loss, seed, a.agents, retries=a.retries), a.runs)
             print(f"loss {loss} seed {seed} ({a.agents} vehicles, latency {a.latency_ms:g} ms): "
