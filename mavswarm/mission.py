@@ -17,7 +17,7 @@ from mavswarm.core.plume import Plume
 from mavswarm.core.pso import PsoParams
 from mavswarm.core.schemes import SchemeConfig
 from mavswarm.memory import too_big
-from mavswarm.safe_yaml import InputFileError, load_yaml_file
+from mavswarm.safe_yaml import InputFileError, cut, load_yaml_file
 from mavswarm.schema import MissionError, build, check, within
 from mavswarm.signing import SigningKey, load_key_env, load_key_file
 
@@ -279,6 +279,12 @@ class Mission:
         if self.scheme.kind == "dt" and self.vehicles.link is not None:
             raise MissionError("vehicles.link: for scheme dt each vehicle link is the scheme's "
                                "radio: set scheme.channel (loss, latency_ms, jitter_ms) instead")
+        ch = self.scheme.channel
+        if self.scheme.kind != "dt" and (ch.latency_ms or ch.jitter_ms):
+            key = "latency_ms" if ch.latency_ms else "jitter_ms"
+            raise MissionError(f"scheme.channel.{key}: delays dt's live vehicle links only; for "
+                               f"{cut(self.scheme.kind, 40)} set vehicles.link.{key} (the "
+                               "companion link)")
         self._check_memory()
         if self.gcs_forward is not None:
             _check_url("gcs_forward", self.gcs_forward)

@@ -95,12 +95,12 @@ KEYS: dict[str, Doc] = {
                                  "streams, which re-send a lost frame within the round (5 "
                                  "matches the live runs at loss 0.2-0.4, docs/twin.md)",
                                  "1 .. 16", (0, 17, 2.5)),
-    "scheme.channel.latency_ms": _d("live only: each MAVLink frame on a dt vehicle link is "
+    "scheme.channel.latency_ms": _d("dt, live only: each MAVLink frame on a vehicle link is "
                                     "delayed this long (wall clock; the offline round is "
-                                    "synchronous and ignores it)", "0 .. 10000",
-                                    (-1, 10001)),
-    "scheme.channel.jitter_ms": _d("live only: each frame's delay is latency_ms + U(-jitter, "
-                                   "+jitter); frames may then overtake each other",
+                                    "synchronous and ignores it; other schemes: use "
+                                    "vehicles.link)", "0 .. 10000", (-1, 10001)),
+    "scheme.channel.jitter_ms": _d("dt, live only: each frame's delay is latency_ms + "
+                                   "U(-jitter, +jitter); frames may then overtake each other",
                                    "0 .. latency_ms", (-1,)),
     "scheme.params": _d("a plug-in scheme's own parameters (a mapping, validated by the "
                         "scheme; see docs/schemes.md); null for d2d / bs / dt",

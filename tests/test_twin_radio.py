@@ -160,6 +160,7 @@ def test_mission_keys_pick_the_wire_and_refuse_hostile_values():
          "vehicles.link.latency_ms"),
         ({"scheme": {"kind": "bs"}, "vehicles": {"link": {"loss": 1.5}}}, "vehicles.link.loss"),
         ({"scheme": {"kind": "dt"}, "vehicles": {"link": {"loss": 0.1}}}, "vehicles.link"),
+        ({"scheme": {"kind": "bs", "channel": {"latency_ms": 50}}}, "scheme.channel.latency_ms"),
     ]
     for extra, key in bad:
         with pytest.raises(MissionError, match=key.replace(".", r"\.")):

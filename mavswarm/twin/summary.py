@@ -79,7 +79,8 @@ def traffic_totals(ctx: _Context) -> dict:
         "rx_msgs": n_rx, "rx_bytes": b_rx, "tx_msgs": n_tx, "tx_bytes": b_tx,
         "decision_msgs": decision, "decision_bytes": decision_bytes,
         "background_msgs": background,
-        "background": _background(total, decision_rx, decision_tx),
+        "background": _background(total, decision_rx if radio is None else sum(
+            r["up_decision_delivered"] for r in rows if r["round"] > 0), decision_tx),
         "model_tx": ctx.result.model_tx if ctx.loop is None else ctx.loop.result.model_tx,
         "dropped": sum(total.drops.values()),
         "gcs_forwarded_frames": twins.io.gcs_frames if twins and twins.io else 0,
