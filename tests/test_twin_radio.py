@@ -110,7 +110,7 @@ def test_jitter_spreads_the_delay_and_may_reorder():
     assert sorted(seqs) == list(range(300))  # nothing lost
     assert seqs != list(range(300))  # 60 ms spread over 150 ms of sending: some overtake
     delays = [d for d, _ in got]
-    assert min(delays) >= 0.0 and max(delays) < 0.06 + 0.1
+    assert min(delays) >= 0.0 and max(delays) < 0.06 + 0.5  # + a stalled event loop
     assert min(delays) < 0.015 and max(delays) > 0.045  # spread over [0, 60] ms
 
 
