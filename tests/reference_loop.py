@@ -29,9 +29,9 @@ def reference(mission: Mission, log, rounds: int, pair_key: int | None = None):
     """Algorithm 1, one agent at a time, Python floats; draws replayed from `log`.
 
     Channel loss (all three schemes): a DT uplink/downlink arrives if its draw
-    < 1 - loss^retries (a lost uplink leaves the twin the agent's last report and the agent holds, a lost
-    downlink means it holds); a BS inquiry if its draw < (1 - loss)^4; a D2D inquiry (i, j)
-    if the pair hash of `pair_key` (the run's channel key) < (1 - p(d))^2.
+    < 1 - loss^retries (a lost uplink leaves the twin the agent's last report and the agent
+    holds, a lost downlink means it holds); a BS inquiry if its draw < (1 - loss)^4; a D2D
+    inquiry (i, j) if the pair hash of `pair_key` (the run's channel key) < (1 - p(d))^2.
     """
     n, c1, c2, vmax = mission.agents.count, mission.pso.c1, mission.pso.c2, mission.pso.v_max_m
     sx, sy = mission.spill_m
