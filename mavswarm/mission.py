@@ -170,7 +170,7 @@ class EmulateSpec:
     """The embedded emulator fleet (one vehicle per agent, on loopback)."""
 
     speed_factor: float = 20.0
-    lockstep: bool = False
+    lockstep: bool = True  # client-coupled: rounds as fast as the CPU allows
     physics_hz: float = 50.0
     gps_noise_m: float = 0.0
 
@@ -273,9 +273,6 @@ class Mission:
         if self.scheme.k is not None:
             _check(self.scheme.k < max(self.agents.count, 2), "scheme.k", self.scheme.k,
                    f"must be < agents.count ({self.agents.count})")
-        if self.scheme.kind == "d2d" and self.scheme.budget_per_round is not None:
-            _check(self.agents.count <= 400, "scheme.budget_per_round",
-                   self.scheme.budget_per_round, "is supported for d2d up to 400 agents")
         if self.scheme.kind == "dt" and self.vehicles.link is not None:
             raise MissionError("vehicles.link: for scheme dt each vehicle link is the scheme's "
                                "radio: set scheme.channel (loss, latency_ms, jitter_ms) instead")

@@ -164,7 +164,7 @@ def record_run(mission: Mission, seed: int) -> tuple[np.ndarray, dict]:
 
     mc.BatchRng, mc.swarm_round = make, spy
     try:
-        mc.simulate(mission, runs=1, seed=seed)
+        mc.simulate(mission, runs=1, seed=seed, per_round=True)  # every round a swarm_round
     finally:
         mc.BatchRng, mc.swarm_round = real_rng, real_round
     log = rec["rng"].log
