@@ -12,11 +12,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from mavswarm.core.channel import MAX_LATENCY_MS
 from mavswarm.core.plume import Plume
 from mavswarm.core.pso import PsoParams
 from mavswarm.core.schemes import SchemeConfig
 from mavswarm.memory import too_big
-from mavswarm.safe_yaml import InputFileError, load_yaml_file
+from mavswarm.safe_yaml import InputFileError, cut, load_yaml_file
 from mavswarm.schema import MissionError, build, check, within
 from mavswarm.signing import SigningKey, load_key_env, load_key_file
 
@@ -218,15 +219,35 @@ class ConnectSpec:
 
 
 @dataclass(frozen=True)
+class LinkSpec:
+    """The vehicle links' own impairment for schemes whose exchange the core models (bs, d2d,
+    plug-ins): the companion link, lossless unless set (`mavswarm.twin.radio`). For dt the
+    link is the scheme's radio: `scheme.channel` applies to it instead."""
+
+    loss: float = 0.0
+    latency_ms: float = 0.0
+    jitter_ms: float = 0.0
+
+    def __post_init__(self) -> None:
+        within("vehicles.link.loss", self.loss, 0, 1)
+        within("vehicles.link.latency_ms", self.latency_ms, 0, MAX_LATENCY_MS)
+        within("vehicles.link.jitter_ms", self.jitter_ms, 0, self.latency_ms)
+
+
+@dataclass(frozen=True)
 class VehiclesSpec:
-    """Where the vehicles are: `emulate` (default) or `connect` (a list of real autopilots)."""
+    """Where the vehicles are: `emulate` (default) or `connect` (a list of real autopilots);
+    `link`: the impairment of their links for bs / d2d (null: a clean wire)."""
 
     emulate: EmulateSpec | None = None
     connect: tuple[ConnectSpec, ...] = ()
+    link: LinkSpec | None = None
 
     def __post_init__(self) -> None:
         if self.emulate is not None and self.connect:
             raise MissionError("vehicles: give either 'emulate' or 'connect', not both")
+        if self.emulate is None and not self.connect:  # e.g. only `link:` given
+            object.__setattr__(self, "emulate", EmulateSpec())
 
 
 @dataclass(frozen=True)
@@ -266,6 +287,15 @@ class Mission:
         if self.scheme.k is not None:
             _check(self.scheme.k < max(self.agents.count, 2), "scheme.k", self.scheme.k,
                    f"must be < agents.count ({self.agents.count})")
+        if self.scheme.kind == "dt" and self.vehicles.link is not None:
+            raise MissionError("vehicles.link: for scheme dt each vehicle link is the scheme's "
+                               "radio: set scheme.channel (loss, latency_ms, jitter_ms) instead")
+        ch = self.scheme.channel
+        if self.scheme.kind != "dt" and (ch.latency_ms or ch.jitter_ms):
+            key = "latency_ms" if ch.latency_ms else "jitter_ms"
+            raise MissionError(f"scheme.channel.{key}: delays dt's live vehicle links only; for "
+                               f"{cut(self.scheme.kind, 40)} set vehicles.link.{key} (the "
+                               "companion link)")
         self._check_memory()
         if self.gcs_forward is not None:
             _check_url("gcs_forward", self.gcs_forward)

@@ -30,6 +30,7 @@ from mavswarm.signing import unsigned_warning
 from mavswarm.twin.fleet_io import FleetIO, LinkOpenError
 from mavswarm.twin.fleet_round import FleetRound, RoundSpec, down, heard, settled
 from mavswarm.twin.link import Traffic
+from mavswarm.twin.radio import check_live_link, radio_plan
 from mavswarm.twin.results import RunFolder
 from mavswarm.twin.rounds import NoVehiclesError, RoundLoop, RoundsResult, live_progress_every
 from mavswarm.twin.startup import startup_failures
@@ -112,8 +113,9 @@ def run_mission(mission: Mission, out_dir: Path, progress: bool = True,
                 options: TwinOptions | None = None) -> int:
     """Fly `mission` live and write its run folder to `out_dir`; returns the exit code.
     Raises MissionError (nothing opened, nothing written) when its altitude layers exceed
-    flight.max_alt_m."""
+    flight.max_alt_m, or a link's round trip cannot fit in a round."""
     mission.flight.check_layers(mission.agents.count)
+    check_live_link(mission)
     return asyncio.run(_run(mission, Path(out_dir), progress, options or TwinOptions()))
 
 
@@ -299,7 +301,7 @@ class LiveRun:
         self.io = FleetIO(vehicles, self._on_message, round_traffic=self.traffic,
                           signing_key=key, gcs_forward=self.mission.gcs_forward,
                           compids=compids, on_gcs=self._on_gcs, sockets=self._sockets,
-                          decode=TWIN_DECODES)
+                          decode=TWIN_DECODES, radio=radio_plan(self.mission, sessions))
         await self.io.open()
 
     def _on_message(self, index: int, msg: mavlink2.MAVLink_message) -> None:
@@ -387,6 +389,7 @@ class LiveRun:
             on_begin=self.lockstep.advance if self.lockstep is not None else None,
             on_round=(lambda t: self.opts.on_round(t, self.fleet))
             if self.opts.on_round is not None else None)
+        self.loop.radio = self.io.radio
         code = EXIT_FAILED
         async with asyncio.TaskGroup() as tg:
             poller = tg.create_task(self._poll_forever())

@@ -89,6 +89,7 @@ class VehicleSession(SafetyMixin):
     stale_rounds: int = 0  # consecutive live rounds without a fresh report
     streams_confirmed: bool = False  # the streams turned off were seen to stop
     ap: Autopilot = PX4  # the autopilot's table, from its first HEARTBEAT
+    orders: int = 0  # rounds that gave this vehicle a new setpoint (the radio's accounting)
 
     def __post_init__(self) -> None:
         self.commands = CommandQueue(self.sysid, self.compid, self.cfg.retry_s, self.cfg.attempts)
@@ -153,6 +154,8 @@ class VehicleSession(SafetyMixin):
         if msg.time_boot_ms + 10_000 < t.pos_boot_ms:  # the vehicle rebooted
             self._round_ref_ms = -1
             t.reading_boot_ms = -1
+        elif msg.time_boot_ms < t.pos_boot_ms:  # an older fix overtaken on the wire (jitter)
+            return
         t.lat_deg, t.lon_deg = msg.lat * 1e-7, msg.lon * 1e-7
         t.alt_m, t.rel_alt_m = msg.alt * 1e-3, msg.relative_alt * 1e-3
         t.speed_m_s = math.hypot(msg.vx, msg.vy) * 0.01
@@ -228,6 +231,7 @@ class VehicleSession(SafetyMixin):
         self._waiting = True
         if target is None or self.target is None:
             return None
+        self.orders += 1
         return self._setpoint(now)
 
     def _make_report(self, reading: float | None, boot_ms: int, nbytes: int) -> None:
@@ -236,13 +240,23 @@ class VehicleSession(SafetyMixin):
         self._waiting = False
 
     def _at_target(self, boot_ms: int) -> bool:
+        t = self.tel
+        return self.reaches_target(t.lat_deg, t.lon_deg, t.alt_m, t.speed_m_s, boot_ms)
+
+    def reaches_target(self, lat: float, lon: float, alt_m: float, speed_m_s: float,
+                       boot_ms: int) -> bool:
+        """Whether a fix (position, speed, boot time) counts as this round's arrival."""
         if self.target is None or boot_ms <= self._round_ref_ms:
             return False
-        t = self.tel
-        d = horizontal_distance_m(t.lat_deg, t.lon_deg, self.target[0], self.target[1])
-        dz = abs(t.alt_m - (t.home_alt_m + self.cfg.layer_alt_m))
+        d = horizontal_distance_m(lat, lon, self.target[0], self.target[1])
+        dz = abs(alt_m - (self.tel.home_alt_m + self.cfg.layer_alt_m))
         return (d <= self.cfg.arrival_tolerance_m and dz <= max(1.0, self.cfg.arrival_tolerance_m)
-                and t.speed_m_s <= self.cfg.settle_speed_m_s)
+                and speed_m_s <= self.cfg.settle_speed_m_s)
+
+    @property
+    def awaiting_report(self) -> bool:
+        """A round is open and its report has not come yet."""
+        return self._waiting
 
     def _setpoint(self, now: float) -> mavlink2.MAVLink_message:
         self._last_sp_s = now
