@@ -4,6 +4,8 @@ engine's simulated time is the server clock here). No sockets, no sleeping."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -14,6 +16,7 @@ from mavswarm.twin.link import Link
 from mavswarm.twin.vehicle_session import Phase, SessionConfig, VehicleSession
 from sim_backend.config import FleetConfig
 from sim_backend.engine import Engine
+from sim_backend.fleet import FREE_SPEED
 
 ORIGIN = (47.397742, 8.545594, 488.0)
 SPILL_XY = (40.0, 30.0)  # x east, y north
@@ -186,3 +189,78 @@ def test_a_vehicle_lost_while_landing_is_not_counted_down_until_it_is():
     h.cut.clear()  # it comes back: landed like the others
     assert h.run_until(lambda: h.fr.all(down), 90.0)
     assert h.sessions[1].end_state() == "landed"
+
+
+class CoupledHarness(Harness):
+    """The client-coupled lockstep in memory: the engine's time stands still unless it is
+    advanced (paced while a vehicle is busy, as `Fleet` does between rounds; one round's
+    jump when asked), the server clock runs apart from it, and every frame is lost with
+    `loss` in either direction (seeded). `let_time_pass` does what the server does while it
+    waits outside the rounds: advance when `FleetRound.needs_time` says a vehicle waits."""
+
+    def __init__(self, n: int, loss: float, seed: int, let_time_pass: bool) -> None:
+        super().__init__(n)
+        for s in self.sessions:  # as the docs advise on lossy links (heartbeats are lost too)
+            s.cfg = replace(s.cfg, heartbeat_timeout_s=10.0)
+        self.clock = 0.0
+        self.rng = np.random.default_rng(seed)
+        self.loss = loss
+        self.let_time_pass = let_time_pass
+        self.advanced = -np.inf
+        self.asked = 0
+        self._out(self.engine.advance(0.0, 0.0, self.engine.round_until_s()))  # as Fleet: once
+
+    @property
+    def now(self) -> float:
+        return self.clock
+
+    def send(self, msgs) -> None:
+        for i, m in msgs:
+            if self.rng.random() < self.loss:
+                continue
+            replies, _ = self.engine.receive(i, self.links[i].pack(m), self.now)
+            self._up(i, replies)
+
+    def _up(self, i: int, grams) -> None:
+        for gram in grams:
+            if self.rng.random() >= self.loss:
+                self._deliver(i, gram)
+
+    def _out(self, pairs) -> None:
+        for i, gram in pairs:
+            self._up(i, [gram])
+
+    def step(self) -> None:
+        self.clock += 0.02
+        self.send(self.fr.poll(self.now))
+        eng = self.engine
+        if eng.busy().any():  # paced between rounds as `Fleet` does: climbs and landings
+            self._out(eng.advance(self.now, self.now, None, min(FREE_SPEED * 0.05, 5.0)))
+        self._out(eng.keepalive(self.now, 0.75))
+        if (self.let_time_pass and self.now - self.advanced >= 1.0
+                and self.fr.needs_time(self.now, 1.0)):
+            self.advanced = self.now
+            self.asked += 1
+            self._out(eng.advance(self.now, self.now, eng.round_until_s()))
+
+
+def test_coupled_lockstep_start_up_and_landing_survive_a_lossy_link():
+    """Loss 0.3 per frame, time standing still between rounds, six vehicles, seeds 1-6: a
+    vehicle whose last fix of its climb is lost would wait for ever; asking the fleet to
+    advance while `needs_time` says so brings every vehicle up (all six ready) and down (all
+    landed) for every seed. Without it, some seed leaves a vehicle climbing after 60 s of
+    server time (2 of these 6 seeds here), and `needs_time` names exactly that."""
+    stuck_climbing = 0
+    for seed in range(1, 7):
+        h = CoupledHarness(6, 0.3, seed, let_time_pass=True)
+        assert h.run_until(lambda h=h: h.fr.all(settled), 60.0), seed
+        assert len(h.fr.live()) == 6, (seed, [x.phase for x in h.sessions])
+        h.fr.start_landing(h.now)
+        assert h.run_until(lambda h=h: h.fr.all(down), 60.0), seed
+        assert [x.end_state() for x in h.sessions] == ["landed"] * 6, seed
+        stuck = CoupledHarness(6, 0.3, seed, let_time_pass=False)
+        stuck.run_until(lambda st=stuck: st.fr.all(settled), 60.0)
+        climbing = [x for x in stuck.sessions if x.phase is Phase.CLIMBING and not x.lost]
+        stuck_climbing += len(climbing)
+        assert stuck.fr.needs_time(stuck.now, 1.0) == bool(climbing), seed
+    assert stuck_climbing >= 1

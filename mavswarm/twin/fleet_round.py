@@ -294,6 +294,11 @@ class FleetRound:
         """True when `done(s)` holds for every session."""
         return all(done(s) for s in self.sessions)
 
+    def needs_time(self, now: float, quiet_s: float) -> bool:
+        """True when some vehicle waits for telemetry its time standing still would never
+        bring (`VehicleSession.waits_for_telemetry`): a coupled lockstep should advance."""
+        return any(s.waits_for_telemetry(now, quiet_s) for s in self.sessions)
+
     def give_up(self, done: Callable[[VehicleSession], bool], reason: str, now: float) -> None:
         """Stop waiting for every vehicle for which `done` does not hold, for `reason`."""
         for s in self.sessions:

@@ -32,7 +32,13 @@ from mavswarm.twin.fleet_round import FleetRound, RoundSpec, down, heard, settle
 from mavswarm.twin.link import Traffic
 from mavswarm.twin.radio import check_live_link, radio_plan
 from mavswarm.twin.results import RunFolder
-from mavswarm.twin.rounds import NoVehiclesError, RoundLoop, RoundsResult, live_progress_every
+from mavswarm.twin.rounds import (
+    READVANCE_S,
+    NoVehiclesError,
+    RoundLoop,
+    RoundsResult,
+    live_progress_every,
+)
 from mavswarm.twin.startup import startup_failures
 from mavswarm.twin.summary import (
     RunReport,
@@ -229,6 +235,7 @@ class LiveRun:
         self.urls: list[str] = []
         self._sockets = None
         self.lockstep = None  # emulated.LockstepControl of a coupled embedded fleet
+        self._advanced_s = -math.inf  # when the coupled fleet was last asked to advance
         self.exit_code: int | None = None
         self.message = ""
         self.stop_reason = ""
@@ -349,9 +356,12 @@ class LiveRun:
     # ---- waiting ------------------------------------------------------------------------
     async def until(self, done: Callable[[float], bool], timeout_s: float, *,
                     abort: asyncio.Event | None = None, poll_s: float = 0.02,
-                    report: Callable[[], None] | None = None) -> bool:
+                    report: Callable[[], None] | None = None, let_time_pass: bool = False,
+                    ) -> bool:
         """Wait until `done(now)` (server clock), False after `timeout_s`; raises SignalStopError
-        when `abort` (default: the first signal) is set. `report` runs about twice a second."""
+        when `abort` (default: the first signal) is set. `report` runs about twice a second.
+        With `let_time_pass`, a coupled lockstep fleet is asked to advance whenever a vehicle
+        waits for telemetry only its time brings (`_let_time_pass`)."""
         abort = self.stop.event if abort is None else abort
         deadline = time.monotonic() + timeout_s
         shown = -math.inf
@@ -363,6 +373,8 @@ class LiveRun:
                 return True
             if now >= deadline:
                 return False
+            if let_time_pass:
+                self._let_time_pass(now)
             if report is not None and now - shown >= 0.5:
                 shown = now
                 report()
@@ -372,6 +384,31 @@ class LiveRun:
                     await self.wake.wait()
             except TimeoutError:  # the poll period passed: look again
                 pass
+
+    def _advance(self) -> None:
+        """Ask the coupled fleet for one jump of its time, once the frames sent so far are at
+        the vehicles: the ADVANCE is the simulator's clock, out of band, so on a delayed link
+        it waits out the radio's longest one-way delay (latency + jitter) and a round's jump
+        starts with its setpoints delivered (or lost: that vehicle keeps its last one)."""
+        self._advanced_s = time.monotonic()
+        radio = self.io.radio if self.io is not None else None
+        delay = radio.imp.latency_s + radio.imp.jitter_s if radio is not None else 0.0
+        if delay > 0:
+            asyncio.get_running_loop().call_later(delay, self._advance_now)
+        else:
+            self._advance_now()
+
+    def _advance_now(self) -> None:
+        if self.lockstep is not None and self.lockstep.sock.fileno() >= 0:  # not yet closed
+            self.lockstep.advance()
+
+    def _let_time_pass(self, now: float) -> None:
+        """Coupled lockstep, outside the rounds: time stands still, so a vehicle whose last
+        fix was lost (climbing, landing, preflight) would never send another; ask the fleet
+        to advance at most every READVANCE_S while one waits so (none on a clean run)."""
+        if (self.lockstep is not None and now - self._advanced_s >= READVANCE_S
+                and self.fr.needs_time(now, READVANCE_S)):
+            self._advance()
 
     async def _poll_forever(self) -> None:
         """Send what the fleet round has due, every `tick_s` (the poll task)."""
@@ -386,7 +423,7 @@ class LiveRun:
             self.mission, self.fr, self.folder, self.traffic, self.progress, send=self._send,
             wait=lambda done, timeout: self.until(done, timeout, poll_s=0.05),
             tlog=self.tlog, vehicle_clock=self._vehicle_clock(),
-            on_begin=self.lockstep.advance if self.lockstep is not None else None,
+            on_begin=self._advance if self.lockstep is not None else None,
             on_round=(lambda t: self.opts.on_round(t, self.fleet))
             if self.opts.on_round is not None else None)
         self.loop.radio = self.io.radio
@@ -432,7 +469,7 @@ class LiveRun:
         need = max(1, math.ceil(f.min_live_fraction * n - 1e-9))
         self.stage = "connecting"
         await self.until(lambda _: fr.all(heard), f.connect_timeout_s,
-                         report=self._phases("start-up"))
+                         report=self._phases("start-up"), let_time_pass=True)
         now = time.monotonic()
         fr.give_up(heard, f"never answered within {f.connect_timeout_s:g} s", now)
         n_heard = sum(s.ever_heard for s in fr.sessions)
@@ -441,7 +478,7 @@ class LiveRun:
                                                                      "answered", self.urls))
         self.stage = "start-up"
         await self.until(lambda _: fr.all(settled), self.opts.startup_timeout_s,
-                         report=self._phases("start-up"))
+                         report=self._phases("start-up"), let_time_pass=True)
         self._phases("start-up")(final=True)
         fr.give_up(settled, "start-up timed out in {phase}", time.monotonic())
         live = len(fr.live())
@@ -475,7 +512,7 @@ class LiveRun:
         timeout = self.mission.flight.land_timeout_s if timeout is None else timeout
         try:
             await self.until(lambda _: fr.all(down), timeout, abort=self.stop.hard,
-                             report=self._phases("landing"))
+                             report=self._phases("landing"), let_time_pass=True)
         except SignalStopError:  # a second signal: stop waiting, report what is still up
             pass
         finally:

@@ -90,6 +90,7 @@ class VehicleSession(SafetyMixin):
     streams_confirmed: bool = False  # the streams turned off were seen to stop
     ap: Autopilot = PX4  # the autopilot's table, from its first HEARTBEAT
     orders: int = 0  # rounds that gave this vehicle a new setpoint (the radio's accounting)
+    position_s: float = -math.inf  # server time of the last GLOBAL_POSITION_INT taken in
 
     def __post_init__(self) -> None:
         self.commands = CommandQueue(self.sysid, self.compid, self.cfg.retry_s, self.cfg.attempts)
@@ -160,6 +161,7 @@ class VehicleSession(SafetyMixin):
         t.alt_m, t.rel_alt_m = msg.alt * 1e-3, msg.relative_alt * 1e-3
         t.speed_m_s = math.hypot(msg.vx, msg.vy) * 0.01
         t.pos_boot_ms = t.last_boot_ms = msg.time_boot_ms
+        self.position_s = now
         t.pos_bytes = len(msg.get_msgbuf())
         if not self._home_seen:  # until HOME_POSITION says: ArduPilot sends zeros before
             t.home_alt_m = t.alt_m - t.rel_alt_m  # its GPS fix, so keep this up to date
@@ -252,6 +254,19 @@ class VehicleSession(SafetyMixin):
         dz = abs(alt_m - (self.tel.home_alt_m + self.cfg.layer_alt_m))
         return (d <= self.cfg.arrival_tolerance_m and dz <= max(1.0, self.cfg.arrival_tolerance_m)
                 and speed_m_s <= self.cfg.settle_speed_m_s)
+
+    def waits_for_telemetry(self, now: float, quiet_s: float) -> bool:
+        """Whether this twin waits for telemetry that only the vehicle's passing time brings
+        (in preflight without a fix, climbing to its layer, landing) and heard no position
+        for `quiet_s`: a client-coupled lockstep's time stands still between rounds, so a lost
+        last fix would otherwise never be followed by another."""
+        if self.lost or now - self.position_s < quiet_s:
+            return False
+        if self.phase is Phase.PREFLIGHT:
+            return self.tel.pos_boot_ms < 0
+        if self.phase is Phase.LANDING:
+            return not self.confirmed_down
+        return self.phase is Phase.CLIMBING
 
     @property
     def awaiting_report(self) -> bool:
