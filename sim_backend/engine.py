@@ -23,12 +23,12 @@ from collections import Counter
 import numpy as np
 
 from mavswarm.geodesy import Origin
+from mavswarm.mavlink_codec import BatchEncoder, Codec
 from sim_backend import px4, streams
 from sim_backend.config import FleetConfig
 from sim_backend.kinematics import Bodies, step
 from sim_backend.state import FleetArrays
 from sim_backend.vehicle import Vehicle
-from sim_backend.wire import BatchEncoder, Link
 
 MAX_DATAGRAM = 1400
 _POSITION_STREAMS = (24, 32, 33)
@@ -96,8 +96,8 @@ class Engine:
             params = {"MPC_XY_CRUISE": float(cfg.cruise_speed_m_s),
                       "NAV_DLL_ACT": float(cfg.datalink_loss_action)}
             self.vehicles = [Vehicle(i, a, params) for i in range(a.n)]
-        self.links = [Link(int(s), 1, cfg.signing_key) for s in a.sysid]
-        self.stream_links: dict[int, Link] = {}  # TCP clients' codecs (no datagram resets)
+        self.links = [Codec(int(s), 1, cfg.signing_key) for s in a.sysid]
+        self.stream_links: dict[int, Codec] = {}  # TCP clients' codecs (no datagram resets)
         self.encoders = {mid: BatchEncoder(cls) for mid, (cls, _) in streams.STREAMS.items()}
         self.seq = np.zeros(a.n, dtype=np.int64)
         self.wake_s = np.zeros(a.n)
@@ -118,8 +118,8 @@ class Engine:
         if stream:
             link = self.stream_links.get(i)
             if link is None:
-                link = self.stream_links[i] = Link(int(self.arrays.sysid[i]), 1,
-                                                   self.cfg.signing_key, stream=True)
+                link = self.stream_links[i] = Codec(int(self.arrays.sysid[i]), 1,
+                                                    self.cfg.signing_key, stream=True)
             msgs = link.parse(data)
         else:
             msgs = self.links[i].parse(data)

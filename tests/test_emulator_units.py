@@ -10,10 +10,10 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavswarm import geodesy as geo
 from mavswarm.core.plume import Plume, concentration
+from mavswarm.mavlink_codec import BatchEncoder, Codec, crc16_rows
 from sim_backend import px4, sensor
 from sim_backend.config import FleetConfig
 from sim_backend.kinematics import Bodies, step
-from sim_backend.wire import BatchEncoder, Link, crc16_rows
 
 ORIGIN = (47.397742, 8.545594, 488.0)
 
@@ -112,7 +112,7 @@ def test_sensor_floor_and_zero_sigma() -> None:
     assert np.isinf(sensor.distance_estimate(0.0, plume))
 
 
-# ----- wire ------------------------------------------------------------------------------------
+# ----- wire (mavswarm.mavlink_codec, shared with the twin) ---------------------------------
 @pytest.mark.parametrize("cls,kw", [
     (mavlink.MAVLink_heartbeat_message, dict(type=2, autopilot=12, base_mode=129,
                                              custom_mode=393216, system_status=4,
@@ -149,7 +149,7 @@ def test_numpy_crc_matches_pymavlink() -> None:
 
 
 def test_link_classifies_bad_input() -> None:
-    link = Link(1)
+    link = Codec(1)
     gcs = mavlink.MAVLink(None, 245, 190)
     good = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(gcs)
     bad_crc = good[:-1] + bytes([good[-1] ^ 0xFF])

@@ -264,3 +264,27 @@ def test_coupled_lockstep_start_up_and_landing_survive_a_lossy_link():
         stuck_climbing += len(climbing)
         assert stuck.fr.needs_time(stuck.now, 1.0) == bool(climbing), seed
     assert stuck_climbing >= 1
+
+
+def test_a_session_that_raises_is_counted_and_reported_and_the_others_keep_going(tmp_path):
+    """One session's bug in poll: counted in `session_errors` (with the last message), the
+    other vehicles still start up; summary.json carries the count and the message."""
+    from mavswarm.mission import parse_mission
+    from mavswarm.twin.server import LiveRun, Stopper, TwinOptions
+    from mavswarm.twin.summary import build_summary
+
+    h = Harness(3)
+
+    def broken(now):
+        raise ValueError("boom")
+
+    h.sessions[1].poll = broken
+    assert not h.run_until(lambda: h.fr.all(settled), 20.0)
+    assert h.fr.session_errors > 10 and h.fr.session_error == "vehicle 1: ValueError: boom"
+    assert h.sessions[0].ready and h.sessions[2].ready
+    run = LiveRun(parse_mission({"name": "e", "agents": {"count": 3}}), tmp_path,
+                  TwinOptions(), False, Stopper())
+    run.fr = h.fr
+    s = build_summary(run.report())
+    assert s["session_errors"] == {"count": h.fr.session_errors,
+                                   "last": "vehicle 1: ValueError: boom"}

@@ -10,6 +10,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavswarm.mavlink_codec import StreamFramer, split_datagram
 from mavswarm.mission import MissionError, parse_mission
 from mavswarm.twin.radio import (
     DOWN,
@@ -23,7 +24,7 @@ from mavswarm.twin.radio import (
     radio_plan,
 )
 from mavswarm.twin.server import run_mission
-from mavswarm.twin.transport import StreamFramer, Transport, parse_url, split_datagram
+from mavswarm.twin.transport import Transport, parse_url
 
 MAV = mavlink2.MAVLink(None, 1, 1)
 

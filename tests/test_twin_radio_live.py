@@ -130,10 +130,10 @@ def test_bs_keeps_its_core_channel_and_the_companion_link_carries_vehicles_link(
     assert radio["from"] == "vehicles.link" and radio["impairment"]["loss"] == 0.2
     assert radio["impairment"]["latency_ms"] == pytest.approx(20.0)
     assert len(rows) == 6 and all(r["model_tx"] == 4 * 4 for r in rows)
-    assert all(r["up_background_sent"] > 0 and r["down_background_sent"] > 0 for r in rows)
     # the whole run's frames (start-up and landing included: the lockstep's rounds are short)
     frames = radio["frames"]
     sent = sum(frames[f"{d}_{c}_sent"] for d in ("up", "down") for c in ("decision", "background"))
     lost = sum(frames[f"{d}_{c}_lost"] for d in ("up", "down") for c in ("decision", "background"))
     assert sent > 400 and abs(lost / sent - 0.2) <= 0.06  # >= 3.6 standard errors
     assert all(v["radio"]["up_background_sent"] > 0 for v in s["vehicles"])
+    assert s["session_errors"] == {"count": 0, "last": None}

@@ -1,6 +1,8 @@
-"""One MAVLink 2 codec per link: bytes -> messages and messages -> bytes, with counting.
+"""The twin server's side of a link: the shared codec (`mavswarm.mavlink_codec`: framing,
+bad-input kinds, signing, parser) with the server's accounting: bytes -> messages and
+messages -> bytes, every frame counted.
 
-A `Link` wraps one `pymavlink.dialects.v20.common.MAVLink` object (never `mavutil` globals).
+A `Link` wraps one `pymavlink.dialects.v20.common.MAVLink` object (`new_mav`).
 Every frame that goes in or out is counted per direction, message type and bytes in a
 `Traffic` counter; frames that fail (not MAVLink, bad CRC, unsigned or badly signed when a
 key is set, a system id that is not the vehicle's) are counted per kind and dropped, never
@@ -19,15 +21,19 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavswarm.signing import enable_signing
+from mavswarm.mavlink_codec import (
+    drop_kind,
+    frame_header,
+    header_crc_ok,
+    new_mav,
+    reset_parser,
+)
 
 RX = "rx"
 TX = "tx"
 _MSG_MAP = mavlink2.mavlink_map
-_CRC_EXTRA = {mid: bytes((cls.crc_extra,)) for mid, cls in _MSG_MAP.items()}
 
 
 @dataclass
@@ -78,18 +84,6 @@ class Traffic:
         return out
 
 
-def drop_kind(reason: str) -> str:
-    """Classify a pymavlink bad-data reason into a short counter name."""
-    r = reason.lower()
-    if "signature" in r:
-        return "bad_signature"
-    if "crc" in r:
-        return "bad_crc"
-    if "prefix" in r:
-        return "not_mavlink"
-    return "malformed"
-
-
 class Link:
     """A MAVLink 2 codec for one link, counting into `traffic` and an optional shared counter.
 
@@ -117,8 +111,7 @@ class Link:
         on_frame: Callable[[str, bytes], None] | None = None,
         decode: frozenset[int] | None = None,
     ) -> None:
-        self.mav = mavlink2.MAVLink(None, src_system, src_component)
-        self.mav.robust_parsing = True
+        self.mav = new_mav(src_system, src_component, signing_key, link_id)
         self.expected_sysid = expected_sysid
         self.expected_compid = expected_compid
         self.decode = None if signing_key is not None else decode  # signed: verify everything
@@ -127,8 +120,6 @@ class Link:
         self.traffic = traffic if traffic is not None else Traffic()
         self.shared = shared
         self.on_frame = on_frame
-        if signing_key is not None:
-            enable_signing(self.mav, signing_key, link_id)
 
     def drop(self, kind: str, count: int = 1) -> None:
         """Count `count` dropped frames of `kind` here and in the shared (round) counter."""
@@ -162,7 +153,7 @@ class Link:
         except Exception:  # pymavlink raises on some malformed input even when robust
             msgs = []
             self._drop("malformed")
-            self._reset_parser()
+            reset_parser(self.mav)
         out: list = []
         for m in msgs:
             if m.get_type() == "BAD_DATA":
@@ -184,21 +175,15 @@ class Link:
         i = 0
         decode = self.mav.decode
         while i < n:
-            magic = data[i]
-            if magic == 0xFD and i + 10 <= n:
-                size = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
-                sysid, compid = data[i + 5], data[i + 6]
-                msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-            elif magic == 0xFE and i + 6 <= n:
-                size = 8 + data[i + 1]
-                sysid, compid, msgid = data[i + 3], data[i + 4], data[i + 5]
-            else:
+            header = frame_header(data, i)
+            if header is None:
                 j = i + 1
                 while j < n and data[j] not in (0xFD, 0xFE):
                     j += 1
-                self._drop("not_mavlink" if magic not in (0xFD, 0xFE) else "truncated")
+                self._drop("not_mavlink" if data[i] not in (0xFD, 0xFE) else "truncated")
                 i = j
                 continue
+            size, sysid, compid, msgid = header
             if i + size > n:
                 self._drop("truncated")
                 break
@@ -207,7 +192,7 @@ class Link:
                 i += size
                 continue
             if self.decode is not None and msgid not in self.decode:
-                self._count_header(data, i, size, magic, msgid, owner)
+                self._count_header(data, i, size, msgid, owner)
                 i += size
                 continue
             try:
@@ -240,17 +225,14 @@ class Link:
                 return False
         return owner
 
-    def _count_header(self, data: bytes, i: int, size: int, magic: int, msgid: int,
-                      owner) -> None:
+    def _count_header(self, data: bytes, i: int, size: int, msgid: int, owner) -> None:
         """Count a frame the twin does not read: CRC-checked when the dialect knows its id."""
         frame = data if i == 0 and size == len(data) else data[i : i + size]
         cls = _MSG_MAP.get(msgid)
         if cls is None:
             name = f"UNKNOWN_{msgid}"
         else:
-            end = size - (13 if magic == 0xFD and data[i + 2] & 1 else 0) - 2
-            crc = mcrf4xx(_CRC_EXTRA[msgid], mcrf4xx(frame[1:end], 0xFFFF))
-            if crc != (frame[end] | frame[end + 1] << 8):
+            if not header_crc_ok(frame, frame[0], size, msgid):
                 self._drop("bad_crc")
                 return
             name = cls.msgname
@@ -277,13 +259,6 @@ class Link:
             self.on_frame(RX, bytes(raw))
         out.append(m)
 
-    def _reset_parser(self) -> None:
-        mav = self.mav
-        mav.buf = bytearray()
-        mav.buf_index = 0
-        mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
-        mav.have_prefix_error = False
-
     def pack(self, msg: mavlink2.MAVLink_message) -> bytes:
         """Encode `msg` with this link's sequence number (and signature), counting it as TX."""
         buf = msg.pack(self.mav)
@@ -293,10 +268,3 @@ class Link:
             self.on_frame(TX, buf)
         return buf
 
-
-def signing_key_from_hex(key_hex: str) -> bytes:
-    """A 32-byte signing key from 64 hex digits (the mission's `signing_key`)."""
-    key = bytes.fromhex(key_hex)
-    if len(key) != 32:
-        raise ValueError(f"signing_key must be 64 hex digits (32 bytes), got {len(key)} bytes")
-    return key

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavswarm.twin.transport import StreamFramer, split_datagram  # noqa: F401 (re-exported)
+from mavswarm.mavlink_codec import StreamFramer, msgid_of, split_datagram  # noqa: F401
 
 UP, DOWN = "up", "down"
 _SETPOINT_ID = mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT
@@ -102,15 +102,6 @@ def link_seed(seed: int, link: int, direction: str) -> int:
 
 
 # ---- frames ----------------------------------------------------------------------------
-def msgid_of(frame: bytes) -> int:
-    """Message id from a frame's header (-1 when it is no complete header)."""
-    if len(frame) >= 10 and frame[0] == 0xFD:
-        return frame[7] | frame[8] << 8 | frame[9] << 16
-    if len(frame) >= 6 and frame[0] == 0xFE:
-        return frame[5]
-    return -1
-
-
 def setpoint_target(frame: bytes) -> tuple[int, bytes] | None:
     """(target_system, lat/lon/alt bytes) of a SET_POSITION_TARGET_GLOBAL_INT frame, else
     None."""

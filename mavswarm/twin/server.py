@@ -268,7 +268,8 @@ class LiveRun:
             vehicles=tuple(vehicle_story(sessions, channels, self.urls, starts, self.t0,
                                          self.end_states)),
             traffic=MappingProxyType(traffic_totals(self.io, rows, res.model_tx, tlog_frames)),
-            files=files)
+            files=files, session_errors=self.fr.session_errors if self.fr is not None else 0,
+            session_error=self.fr.session_error if self.fr is not None else "")
 
     async def main(self) -> int:
         """Open links, then the run folder, then fly; close everything whatever happens."""

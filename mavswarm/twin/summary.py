@@ -34,6 +34,8 @@ class RunReport:
     vehicles: tuple[dict, ...]  # vehicle_story
     traffic: MappingProxyType  # traffic_totals
     files: tuple[str, ...]
+    session_errors: int = 0  # session polls that raised (counted; the others kept going)
+    session_error: str = ""  # the last of them: "vehicle i: Type: message"
 
     @property
     def stop(self) -> str:
@@ -175,6 +177,7 @@ def build_summary(r: RunReport) -> dict:
                      if v["end_state"] in ("airborne", "unreachable")],
         "lost": lost, "lost_ever": ever, "lost_at_end": at_end,
         "traffic": dict(r.traffic),
+        "session_errors": {"count": r.session_errors, "last": r.session_error or None},
         "vehicles": list(r.vehicles),
         "files": list(r.files),
     }

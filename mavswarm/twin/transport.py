@@ -32,6 +32,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from mavswarm.mavlink_codec import StreamFramer, split_datagram
+
 if TYPE_CHECKING:
     from mavswarm.twin.radio import LinkRadio
 
@@ -134,71 +136,6 @@ def open_error(url: str, ep: Endpoint, exc: OSError) -> LinkOpenError:
     else:
         why = exc.strerror or str(exc)
     return LinkOpenError(f"cannot open the vehicle link {url}: {why}")
-
-
-# ---- frames (for the radio: each frame is lost or delayed on its own) ---------------------
-def frame_size(data: bytes | bytearray, i: int) -> int:
-    """Length of the MAVLink frame starting at data[i] (0: no magic there; may exceed the
-    data when the frame is incomplete)."""
-    magic = data[i]
-    n = len(data) - i
-    if magic == 0xFD:
-        if n < 3:
-            return n + 1
-        return 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
-    if magic == 0xFE:
-        return 8 + data[i + 1] if n >= 2 else n + 1
-    return 0
-
-
-def split_datagram(data: bytes) -> list[bytes]:
-    """The frames of one datagram; bytes that are not a frame (junk, a truncated tail) come
-    out as chunks of their own, for the codec to count."""
-    out: list[bytes] = []
-    n, i = len(data), 0
-    while i < n:
-        size = frame_size(data, i)
-        if size == 0:
-            j = i + 1
-            while j < n and data[j] not in (0xFD, 0xFE):
-                j += 1
-            out.append(data[i:j])
-            i = j
-            continue
-        end = min(n, i + size)
-        out.append(data if i == 0 and end == n else data[i:end])
-        i = end
-    return out
-
-
-class StreamFramer:
-    """Cuts a byte stream (TCP, serial) into frames, keeping an incomplete tail."""
-
-    def __init__(self) -> None:
-        self.buf = bytearray()
-
-    def feed(self, data: bytes) -> list[bytes]:
-        """Append `data`; return every complete frame (and junk chunk) now available."""
-        buf = self.buf
-        buf += data
-        out: list[bytes] = []
-        i, n = 0, len(buf)
-        while i < n:
-            size = frame_size(buf, i)
-            if size == 0:
-                j = i + 1
-                while j < n and buf[j] not in (0xFD, 0xFE):
-                    j += 1
-                out.append(bytes(buf[i:j]))
-                i = j
-            elif i + size <= n:
-                out.append(bytes(buf[i:i + size]))
-                i += size
-            else:
-                break
-        del buf[:i]
-        return out
-
 
 
 # datagrams read per readiness callback: one event-loop pass each otherwise, but all open UDP
