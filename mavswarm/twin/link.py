@@ -24,8 +24,10 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavswarm.mavlink_codec import (
+    MAGIC_V1,
+    MAGIC_V2,
+    SIGNED_FLAG,
     drop_kind,
-    frame_header,
     header_crc_ok,
     new_mav,
     reset_parser,
@@ -175,15 +177,21 @@ class Link:
         i = 0
         decode = self.mav.decode
         while i < n:
-            header = frame_header(data, i)
-            if header is None:
+            magic = data[i]  # mavlink_codec.frame_header, inlined: the ingest hot path
+            if magic == MAGIC_V2 and i + 10 <= n:
+                size = 12 + data[i + 1] + (13 if data[i + 2] & SIGNED_FLAG else 0)
+                sysid, compid = data[i + 5], data[i + 6]
+                msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+            elif magic == MAGIC_V1 and i + 6 <= n:
+                size = 8 + data[i + 1]
+                sysid, compid, msgid = data[i + 3], data[i + 4], data[i + 5]
+            else:
                 j = i + 1
-                while j < n and data[j] not in (0xFD, 0xFE):
+                while j < n and data[j] not in (MAGIC_V2, MAGIC_V1):
                     j += 1
-                self._drop("not_mavlink" if data[i] not in (0xFD, 0xFE) else "truncated")
+                self._drop("not_mavlink" if magic not in (MAGIC_V2, MAGIC_V1) else "truncated")
                 i = j
                 continue
-            size, sysid, compid, msgid = header
             if i + size > n:
                 self._drop("truncated")
                 break
