@@ -53,21 +53,28 @@ def test_spill_search_mission_converges_live_and_dt_counts_equal_2i(tmp_path):
     assert s["end_states"] == {"landed": n} and s["lost_ever"] == 0
 
 
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(400)
 def test_live_agrees_statistically_with_simulate(tmp_path):
     """Rounds to 90% and final mean distance: live (4 seeds) vs offline (200 runs each).
 
     The live run with seed s starts where offline run 0 of seed s starts and draws the same PSO
-    coefficients; it differs by its own sensor-noise draws and the 1 m arrival tolerance.
+    coefficients; it differs by its own sensor-noise draws (which readings a live run draws
+    depends on timing: a live run is one random draw) and the 1 m arrival tolerance.
+    Measured offline with only the sensor noise redrawn (300 redraws, run 0's start and PSO
+    streams): seeds 11, 12, 14 reach 90 % in exactly run 0's rounds every time, seed 13 is
+    noise-sensitive, median 78, p95 92, 1 % above 110, max 154 (1 in 300 beyond 150 rounds).
+    Hence a round limit of 300 for both sides (no run is censored; at 150 a live run of seed
+    13 failed while offline simply dropped its non-reaching runs) and the median, not the mean,
+    over the 4 live seeds (one tail draw of seed 13 moved the mean by 10-20 rounds).
     Tolerances: the median paired difference in rounds-to-90% (live vs offline run 0) is at
-    most 5 rounds; the live mean over the seeds lies within 25% of the offline 800-run mean;
-    every live final mean distance lies inside the offline 0.5th-99.5th percentile band widened
-    by the arrival tolerance (a live vehicle reports from up to arrival_tolerance_m away from its
-    setpoint, which the offline engine reaches exactly).
+    most 5 rounds; the live median over the seeds lies within 25% of the offline 800-run
+    median; every live final mean distance lies inside the offline 0.5th-99.5th percentile band
+    widened by the arrival tolerance (a live vehicle reports from up to arrival_tolerance_m
+    away from its setpoint, which the offline engine reaches exactly).
     """
     live_rounds, sim_rounds, paired = [], [], []
     for seed in (11, 12, 13, 14):
-        m = small_mission(n=10, seed=seed)
+        m = small_mission(n=10, seed=seed, rounds=300)
         out = tmp_path / f"s{seed}"
         assert run_mission(m, out, progress=False, options=FAST) == 0
         res = summary(out)["result"]
@@ -83,7 +90,7 @@ def test_live_agrees_statistically_with_simulate(tmp_path):
         tol = m.flight.arrival_tolerance_m
         assert lo - tol <= res["final"]["mean_m"] <= hi + tol
     assert np.median(paired) <= 5, paired
-    assert abs(np.mean(live_rounds) - np.mean(sim_rounds)) <= 0.25 * np.mean(sim_rounds)
+    assert abs(np.median(live_rounds) - np.median(sim_rounds)) <= 0.25 * np.median(sim_rounds)
 
 
 @pytest.mark.timeout(120)

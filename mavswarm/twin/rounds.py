@@ -44,6 +44,7 @@ from mavswarm.twin.radio import core_scheme
 from mavswarm.twin.results import RunFolder
 
 READVANCE_S = 1.0  # lockstep: a round still missing reports asks the emulator again this often
+READVANCE_BLIND = 5  # ... and after this many periods even without a sign the last jump ran
 Send = Callable[[Outgoing], int]  # sends (vehicle, message) pairs; returns the bytes sent
 Wait = Callable[[Callable[[float], bool], float], Awaitable[bool]]  # until done(now) or timeout
 
@@ -94,6 +95,7 @@ class RoundLoop:
         self.vehicle_clock = vehicle_clock or self._reported_time_s
         self.on_begin = on_begin
         self.on_round = on_round  # optional hook called with t after each recorded round
+        self._asked_ms = -1  # the newest boot time reported when the emulator was last asked
         self.scheme = core_scheme(mission)  # dt on a lossy wire: the wire loses the frames
         self.radio = None  # the links' RadioPlan when they run through a radio (server sets it)
 
@@ -139,12 +141,22 @@ class RoundLoop:
             self.targets[0, i] = target_m[0, i]
         nbytes = self.send(msgs)
         if self.on_begin is not None:
+            self._asked_ms = self._newest_boot_ms()
             self.on_begin()
         return len(msgs), nbytes
 
     def _reported_time_s(self) -> float:
         """The vehicles' clock as the twin sees it: the newest boot time reported (s)."""
-        return max((s.tel.last_boot_ms for s in self.fleet.sessions), default=0) / 1000.0
+        return max(self._newest_boot_ms(), 0) / 1000.0
+
+    def _newest_boot_ms(self) -> int:
+        return max((s.tel.last_boot_ms for s in self.fleet.sessions), default=-1)
+
+    def _jump_seen(self) -> bool:
+        """Every vehicle still owing its report sent a fix newer than the last ask: the jump
+        ran and reached it, so its report is really missing (lost, or it fell back to HOLD)."""
+        return all(s.tel.last_boot_ms > self._asked_ms for s in self.fleet.sessions
+                   if s.ready and s.awaiting_report)
 
     async def _start_positions(self) -> FleetSnapshot:
         """The round-0 reports, taken where `mavswarm simulate` starts run 0.
@@ -167,14 +179,24 @@ class RoundLoop:
     async def _collect(self, timeout_s: float) -> FleetSnapshot:
         """Wait for the round to end (the fleet round's own deadline ends it); with a lockstep
         emulator, ask again every `READVANCE_S` while reports are missing (its time stands
-        still otherwise, e.g. after a vehicle fell back to HOLD inside a jump)."""
+        still otherwise, e.g. after a vehicle fell back to HOLD inside a jump, or a report
+        was lost on the wire), but only once the last jump is seen to have run (`_jump_seen`)
+        or after READVANCE_BLIND periods: an emulator (or this server) merely slow under
+        load is not asked twice, which would jump twice and shift every vehicle's sensor
+        noise stream. Through a radio, where lost fixes are the norm, it asks every period."""
         end = self.clock() + timeout_s + 1.0
+        blind = 0
+        patience = 1 if self.radio is not None else READVANCE_BLIND
         while True:
             left = end - self.clock()
             step = min(left, READVANCE_S) if self.on_begin is not None else left
             if await self.wait(self.fleet.round_done, max(step, 0.0)) or left <= step:
                 break
-            self.on_begin()
+            blind += 1
+            if self._jump_seen() or blind >= patience:
+                blind = 0
+                self._asked_ms = self._newest_boot_ms()
+                self.on_begin()
         return self.fleet.end_round(self.clock())
 
     # ---- records ------------------------------------------------------------------------

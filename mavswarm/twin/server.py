@@ -33,6 +33,7 @@ from mavswarm.twin.link import Traffic
 from mavswarm.twin.radio import check_live_link, radio_plan
 from mavswarm.twin.results import RunFolder
 from mavswarm.twin.rounds import (
+    READVANCE_BLIND,
     READVANCE_S,
     NoVehiclesError,
     RoundLoop,
@@ -236,6 +237,7 @@ class LiveRun:
         self._sockets = None
         self.lockstep = None  # emulated.LockstepControl of a coupled embedded fleet
         self._advanced_s = -math.inf  # when the coupled fleet was last asked to advance
+        self._asked_at_ms = -1  # the newest boot time the vehicles had reported then
         self.exit_code: int | None = None
         self.message = ""
         self.stop_reason = ""
@@ -406,9 +408,14 @@ class LiveRun:
     def _let_time_pass(self, now: float) -> None:
         """Coupled lockstep, outside the rounds: time stands still, so a vehicle whose last
         fix was lost (climbing, landing, preflight) would never send another; ask the fleet
-        to advance at most every READVANCE_S while one waits so (none on a clean run)."""
-        if (self.lockstep is not None and now - self._advanced_s >= READVANCE_S
-                and self.fr.needs_time(now, READVANCE_S)):
+        to advance at most every READVANCE_S while one waits so (none on a clean run), and
+        again only once the last jump is seen to have run (as `RoundLoop._collect`)."""
+        if (self.lockstep is None or now - self._advanced_s < READVANCE_S
+                or not self.fr.needs_time(now, READVANCE_S)):
+            return
+        newest = max(s.tel.last_boot_ms for s in self.fr.sessions)
+        if newest > self._asked_at_ms or now - self._advanced_s >= READVANCE_BLIND * READVANCE_S:
+            self._asked_at_ms = newest  # the last jump ran (or we waited long enough): ask
             self._advance()
 
     async def _poll_forever(self) -> None:
