@@ -183,13 +183,17 @@ class RoundLoop:
         was lost on the wire), but only once the last jump is seen to have run (`_jump_seen`)
         or after READVANCE_BLIND periods: an emulator (or this server) merely slow under
         load is not asked twice, which would jump twice and shift every vehicle's sensor
-        noise stream. Through a radio, where lost fixes are the norm, it asks every period."""
+        noise stream. Through a radio, where lost fixes are the norm, it asks every period,
+        and the period is the wire's round trip plus a margin (at least 0.25 s)."""
         end = self.clock() + timeout_s + 1.0
         blind = 0
-        patience = 1 if self.radio is not None else READVANCE_BLIND
+        patience, period = READVANCE_BLIND, READVANCE_S
+        if self.radio is not None:
+            imp = self.radio.imp
+            patience, period = 1, min(READVANCE_S, 2 * (imp.latency_s + imp.jitter_s) + 0.25)
         while True:
             left = end - self.clock()
-            step = min(left, READVANCE_S) if self.on_begin is not None else left
+            step = min(left, period) if self.on_begin is not None else left
             if await self.wait(self.fleet.round_done, max(step, 0.0)) or left <= step:
                 break
             blind += 1
