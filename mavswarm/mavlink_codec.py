@@ -169,9 +169,10 @@ def reset_parser(mav: mavlink2.MAVLink) -> None:
 
 class Codec:
     """One link's MAVLink codec with bad input counted by kind (`counts`): parse datagrams
-    (parser reset at each boundary) or, with `stream`, a byte stream; pack with a given
-    sequence number, signed when the link has a key (unsigned input then passes only for
-    UNSIGNED_OK messages, the rest is counted `unsigned` or `bad_signature`)."""
+    (split by their headers, each frame decoded on its own) or, with `stream`, a byte
+    stream; pack with a given sequence number, signed when the link has a key (unsigned
+    input then passes only for UNSIGNED_OK messages, the rest is counted `unsigned` or
+    `bad_signature`)."""
 
     def __init__(self, sysid: int, compid: int = 1, signing_key: bytes | None = None,
                  stream: bool = False) -> None:
@@ -184,18 +185,17 @@ class Codec:
     def parse(self, data: bytes) -> list:
         """Decoded, acceptable messages of one datagram (or stream read); everything else is
         counted and dropped."""
-        if not self.stream:
-            reset_parser(self.mav)
         self.last_signed = 0
         self.counts["rx_datagrams"] += 1
-        try:
-            msgs = self.mav.parse_buffer(data) or []
-        except Exception:  # robust parsing should not raise; never let a packet crash us
-            self.counts["malformed"] += 1
-            reset_parser(self.mav)
-            return []
-        if self.mav.buf_len() > 0 and not self.stream:
-            self.counts["truncated"] += 1
+        if self.stream:
+            try:
+                msgs = self.mav.parse_buffer(data) or []
+            except Exception:  # robust parsing should not raise; never let a packet crash us
+                self.counts["malformed"] += 1
+                reset_parser(self.mav)
+                return []
+        else:
+            msgs = self._frames(data)
         good = []
         for m in msgs:
             kind = m.get_type()
@@ -211,6 +211,34 @@ class Codec:
                 good.append(m)
         self.last_signed = sum(1 for m in good if m.get_signed()) if self.signed else 0
         return good
+
+    def _frames(self, data: bytes) -> list:
+        """The messages of one datagram, split by their headers and decoded frame by frame
+        (CRC, signature, payload) without pymavlink's byte-by-byte parser; junk before a frame
+        is counted `not_mavlink` once, a frame cut short `truncated`."""
+        out = []
+        n = len(data)
+        i = 0
+        decode = self.mav.decode
+        while i < n:
+            header = frame_header(data, i)
+            if header is None:
+                if data[i] in (MAGIC_V2, MAGIC_V1):
+                    self.counts["truncated"] += 1
+                    break
+                self.counts["not_mavlink"] += 1
+                i = _next_magic(data, i)
+                continue
+            size = header[0]
+            if i + size > n:
+                self.counts["truncated"] += 1
+                break
+            try:
+                out.append(decode(bytearray(data[i:i + size])))
+            except Exception as exc:  # MAVError and friends: bad CRC, signature, layout
+                self.counts[drop_kind(str(getattr(exc, "message", exc)))] += 1
+            i += size
+        return out
 
     def pack(self, msg: mavlink2.MAVLink_message, seq: int) -> bytes:
         """Frame `msg` with sequence number `seq` (signed if the link has a key)."""

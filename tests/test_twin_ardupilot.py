@@ -192,14 +192,19 @@ def test_killed_server_is_answered_by_ardupilot_gcs_failsafe(tmp_path):
         assert all(state(i)["mode"] == "LAND" for i in range(n))
         assert time.monotonic() - t_kill > 3.0  # not before FS_GCS_TIMEOUT (sim 5 s at 3x)
     finally:
-        for p in (server, emu):
-            if p is not None and p.poll() is None:
-                p.send_signal(signal.SIGINT)
-                try:
-                    p.wait(15)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+        _stop(server, emu)
+
+
+def _stop(*procs: subprocess.Popen | None) -> None:
+    """SIGINT each process still running (it lands or stops what it runs), then kill."""
+    for p in procs:
+        if p is not None and p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            try:
+                p.wait(15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
 
 
 def _port_free(port: int) -> bool:
@@ -283,3 +288,142 @@ def test_ardupilot_lost_vehicles_honest_fraction_and_end_states(tmp_path):
     final = s["result"]["final"]
     assert final["live"] == 1 and final["within"] <= 1 / 3 + 1e-9
     assert s["result"]["stop_reason"] == "round limit"
+
+
+@pytest.mark.timeout(300)
+def test_server_started_before_the_copters_listen_connects_when_they_do(tmp_path):
+    """`mavswarm run` first, `mavswarm emulate --autopilot ardupilot` 3 s later (as when the
+    server is started with SITL instances still booting): the TCP links are refused, keep
+    trying, connect when the copters listen, and the mission flies and lands them."""
+    n = 2
+    tcp = free_ports(1)[0]
+    while not all(_port_free(tcp + 10 * i) for i in range(n)):
+        tcp = free_ports(1)[0]
+    data = yaml.safe_load((ROOT / "missions" / "ardupilot_sitl.yaml").read_text())
+    data["agents"]["count"] = n
+    data["rounds"] = 4
+    data["metrics"]["stop_at_fraction"] = False
+    data["flight"]["connect_timeout_s"] = 60.0
+    data["vehicles"]["connect"] = [f"tcp:127.0.0.1:{tcp + 10 * i}" for i in range(n)]
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(data))
+    o = data["origin"]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    server = subprocess.Popen(
+        [sys.executable, "-m", "mavswarm", "run", str(tmp_path / "m.yaml"), "--out",
+         str(tmp_path / "run"), "--quiet"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    emu = None
+    try:
+        time.sleep(3.0)
+        assert server.poll() is None, server.stdout.read()  # refused links are no error
+        emu = subprocess.Popen(
+            [sys.executable, "-m", "mavswarm", "emulate", "--autopilot", "ardupilot",
+             "--count", str(n), "--tcp-base-port", str(tcp), "--control-port",
+             str(free_ports(1)[0]), "--speed-factor", "3",
+             f"--origin={o['lat_deg']},{o['lon_deg']},{o['alt_m']}", "--spacing", "8",
+             "--udpin", "--listen-base-port", str(free_ports(1)[0])],
+            stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=env)
+        code = server.wait(240)
+        out = server.stdout.read()
+    finally:
+        _stop(server, emu)
+        server.stdout.close()
+    s = summary(tmp_path / "run")
+    assert code == 0, out
+    assert s["end_states"] == {"landed": n} and s["result"]["rounds"] == 4
+    for i in range(n):
+        ev = _events(s, i)
+        assert ev[0].startswith(f"link connected (127.0.0.1:{tcp + 10 * i}, after ")
+        assert ev[1] == "connected (ardupilot)"
+
+
+@pytest.mark.timeout(240)
+def test_guided_re_entered_after_a_server_stall_gets_its_target_again(tmp_path):
+    """A server stall longer than FS_GCS_TIMEOUT (5 s; the emulator keeps failsafe time on
+    the wall clock, as a real autopilot does: here a 6 s stall) puts
+    every copter in LAND (the GCS failsafe, as seen on real ArduCopter when the first live
+    round stalled the event loop). The server re-enters GUIDED; GUIDED then holds where it is,
+    so the round's target is sent again (ArduPilot gets no setpoint stream) and the next
+    rounds are reported by every vehicle instead of timing out."""
+    def stall(t: int, _fleet) -> None:
+        if t == 2:
+            time.sleep(6.0)  # blocks the event loop: no GCS heartbeat
+
+    data = _ap_mission(3, rounds=7, flight={"takeoff_alt_m": 8.0, "heartbeat_timeout_s": 8.0,
+                                            "round_timeout_s": 10.0})
+    data["vehicles"]["emulate"]["speed_factor"] = 3.0
+    code = run_mission(parse_mission(data), tmp_path, progress=False,
+                       options=TwinOptions(land_wait_s=90.0, on_round=stall))
+    s = summary(tmp_path)
+    assert code == 0, s["message"]
+    assert s["end_states"] == {"landed": 3}
+    for i in range(3):
+        assert "guided re-entered" in _events(s, i)  # the failsafe did take them out
+        assert s["vehicles"][i]["setpoint_restreams"] >= 1  # the target, once more
+    rows = rounds_csv(tmp_path)
+    assert len(rows) == 8
+    assert all(int(r["reports"]) == 3 and int(r["stale"]) == 0 for r in rows[4:])
+
+
+def _emulate_one(port: int, origin: dict, env: dict) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "mavswarm", "emulate", "--autopilot", "ardupilot", "--count", "1",
+         "--tcp-base-port", str(port), "--control-port", str(free_ports(1)[0]),
+         "--speed-factor", "3", f"--origin={origin['lat_deg']},{origin['lon_deg']},"
+         f"{origin['alt_m']}", "--udpin", "--listen-base-port", str(free_ports(1)[0])],
+        stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=env)
+
+
+@pytest.mark.timeout(300)
+def test_a_restarted_copter_is_reconnected_reconfigured_and_flies_again(tmp_path):
+    """Two emulated ArduCopters, one `mavswarm emulate` process each, over TCP; the second is
+    SIGKILLed at round 3 and started again (a fresh boot: on the ground, disarmed, nothing
+    streamed). The server's TCP link reconnects, asks again for the streams and the GCS
+    failsafe the restarted autopilot forgot, the vehicle rejoins, takes off again and flies
+    the rounds; at the end both are landed."""
+    ports = [free_ports(1)[0] for _ in range(2)]
+    data = yaml.safe_load((ROOT / "missions" / "ardupilot_sitl.yaml").read_text())
+    data["agents"]["count"] = 2
+    data["rounds"] = 100
+    data["metrics"]["stop_at_fraction"] = False
+    data["flight"]["min_live_fraction"] = 0.5
+    data["vehicles"]["connect"] = [f"tcp:127.0.0.1:{p}" for p in ports]
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(data))
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    emus = [_emulate_one(p, data["origin"], env) for p in ports]
+    out = tmp_path / "run"
+    server = None
+    try:
+        assert _wait(lambda: all(not _port_free(p) for p in ports), 30.0)
+        server = subprocess.Popen(
+            [sys.executable, "-m", "mavswarm", "run", str(tmp_path / "m.yaml"), "--out",
+             str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            env=env)
+
+        def rows() -> int:
+            path = out / "rounds.csv"
+            return len(path.read_text().splitlines()) - 1 if path.exists() else 0
+
+        assert _wait(lambda: rows() >= 3 or server.poll() is not None, 180.0)
+        assert server.poll() is None, server.stdout.read()
+        emus[1].send_signal(signal.SIGKILL)
+        emus[1].wait(10)
+        time.sleep(1.0)
+        emus[1] = _emulate_one(ports[1], data["origin"], env)
+        code = server.wait(240)
+        text = server.stdout.read()
+    finally:
+        _stop(server, *emus)
+        if server is not None:
+            server.stdout.close()
+    s = summary(out)
+    assert code == 0, text
+    assert s["end_states"] == {"landed": 2} and s["lost_ever"] == 1
+    assert s["result"]["final"]["live"] == 2  # back in the rounds at the end
+    ev = _events(s, 1)
+    closed = next(k for k, e in enumerate(ev) if e.startswith("link closed"))
+    back = next(k for k, e in enumerate(ev) if e.startswith("link connected"))
+    assert closed < back < ev.index("rejoined")
+    after = ev[ev.index("rejoined"):]
+    assert "param FS_GCS_ENABLE = 5 confirmed" in after and "guided" in after
+    assert _events(s, 0).count("guided") == 1  # the other one flew on undisturbed

@@ -267,6 +267,10 @@ class Link:
             self.on_frame(RX, bytes(raw))
         out.append(m)
 
+    def reset_stream(self) -> None:
+        """Forget a partial frame (a stream link reconnected: the next bytes start afresh)."""
+        reset_parser(self.mav)
+
     def pack(self, msg: mavlink2.MAVLink_message) -> bytes:
         """Encode `msg` with this link's sequence number (and signature), counting it as TX."""
         buf = msg.pack(self.mav)

@@ -178,14 +178,17 @@ class RoundLoop:
 
     async def _collect(self, timeout_s: float) -> FleetSnapshot:
         """Wait for the round to end (the fleet round's own deadline ends it); with a lockstep
-        emulator, ask again every `READVANCE_S` while reports are missing (its time stands
-        still otherwise, e.g. after a vehicle fell back to HOLD inside a jump, or a report
-        was lost on the wire), but only once the last jump is seen to have run (`_jump_seen`)
-        or after READVANCE_BLIND periods: an emulator (or this server) merely slow under
-        load is not asked twice, which would jump twice and shift every vehicle's sensor
-        noise stream. Through a radio, where lost fixes are the norm, it asks every period,
-        and the period is the wire's round trip plus a margin (at least 0.25 s)."""
+        emulator, ask again when reports are missing and none came in for a period (its time
+        stands still otherwise, e.g. after a vehicle fell back to HOLD inside a jump, or a
+        report was lost on the wire; while reports still come in, the server is only behind
+        reading them, and another jump's telemetry would bury it further), and on a clean
+        wire only once the last jump is seen to have run (`_jump_seen`) or after
+        READVANCE_BLIND periods: an emulator merely slow under load is not asked twice,
+        which would jump twice and shift every vehicle's sensor-noise stream. Through a
+        radio, where lost fixes are the norm, the period is the wire's round trip plus
+        0.25 s (at most READVANCE_S)."""
         end = self.clock() + timeout_s + 1.0
+        awaited = self.fleet.awaited
         blind = 0
         patience, period = READVANCE_BLIND, READVANCE_S
         if self.radio is not None:
@@ -197,10 +200,11 @@ class RoundLoop:
             if await self.wait(self.fleet.round_done, max(step, 0.0)) or left <= step:
                 break
             blind += 1
-            if self._jump_seen() or blind >= patience:
-                blind = 0
+            if self.fleet.awaited >= awaited and (self._jump_seen() or blind >= patience):
+                blind = 0  # no report in the last period, and the last jump ran
                 self._asked_ms = self._newest_boot_ms()
                 self.on_begin()
+            awaited = self.fleet.awaited
         return self.fleet.end_round(self.clock())
 
     # ---- records ------------------------------------------------------------------------
@@ -266,6 +270,20 @@ class RoundLoop:
                          snap.d_hat_m[0, i], bool(snap.present[0, i]), self.targets[0, i, 0],
                          self.targets[0, i, 1]))
         return rows
+
+
+def warm_core(mission: Mission) -> None:
+    """Run the core once on a dummy swarm of the mission's size (a throwaway RNG, nothing
+    kept): numba loads or compiles its kernels now, before anything flies, not in the first
+    live round, where it stalled the event loop and with it the GCS heartbeat (2.4 s quiet,
+    7.7 s on a loaded machine: ArduPilot's GCS failsafe, 5 s, put five real copters in LAND)."""
+    n = mission.agents.count
+    pos, d = np.zeros((1, n, 2)), np.ones((1, n))
+    present = np.ones((1, n), dtype=bool)
+    swarm_round(init_swarm(pos, d), pos, d, present, mission.scheme, mission.pso, BatchRng(0, 1),
+                np.zeros(1, dtype=np.int64), bounds_m=mission.size_m)
+    round_metrics(pos, np.asarray(mission.spill_m), mission.metrics.arrival_radius_m,
+                  present=present)
 
 
 def live_progress_every(mission: Mission) -> int:

@@ -56,6 +56,9 @@ from mavswarm.twin.vehicle_state import (
 
 __all__ = ["Phase", "Report", "SessionConfig", "Telemetry", "VehicleSession",
            "is_autopilot_heartbeat"]
+# a vehicle lost before it flew is waited for this long (beyond the heartbeat timeout) to
+# rejoin before start-up gives up on it: a stall of the link or of the vehicle is not a loss
+LOST_STARTUP_GRACE_S = 10.0
 
 
 def is_autopilot_heartbeat(m: mavlink2.MAVLink_message, compid: int = 1) -> bool:
@@ -96,6 +99,7 @@ class VehicleSession(SafetyMixin):
         self.commands = CommandQueue(self.sysid, self.compid, self.cfg.retry_s, self.cfg.attempts)
         self._round_ref_ms = -1
         self._last_sp_s = -math.inf
+        self._resend_target = False  # the flight mode came back (no re-stream): send the target
         self._phase_s = 0.0
         self._step_tries = 0
         self._waiting = False
@@ -290,11 +294,18 @@ class VehicleSession(SafetyMixin):
         if self.ever_heard and not self.lost and silent_s > self.cfg.heartbeat_timeout_s:
             self.lost = True
             self.events.append((now, "lost"))
+        if (self.lost and not self.flown and self.phase in (Phase.CONNECTING, Phase.PREFLIGHT)
+                and silent_s > self.cfg.heartbeat_timeout_s + LOST_STARTUP_GRACE_S):
+            self._fail(f"lost before arming (silent {silent_s:.0f} s)", now)
         if not self.lost:
             step = _STEPS.get(self.phase)
             if step is not None:
                 step(self, now)
         out = self.commands.poll(now)
+        if self._resend_target and self.target is not None and self.phase in _STREAM_PHASES:
+            self._resend_target = False
+            self.restreams += 1
+            out.append(self._setpoint(now))
         if self._params and not self.lost:
             out.extend(self._param_sets(now))
         if (self.target is not None and self.phase in _STREAM_PHASES
@@ -342,6 +353,7 @@ class VehicleSession(SafetyMixin):
             self._cmd(CMD_INTERVAL, (msg_id, interval_us), label=f"interval {msg_id}")
         self._cmd(CMD_REQUEST, (mavlink2.MAVLINK_MSG_ID_HOME_POSITION,), label="home")
         self.streams_confirmed = not self.watched_streams
+        self._stream_ref, self._stream_resends = None, 0  # judged from now on
         for name, value, ptype in self.ap.failsafe_params:
             self._params[name] = (value, ptype, -math.inf, 0)
 
@@ -476,6 +488,8 @@ class VehicleSession(SafetyMixin):
             self._fail(f"disarmed in {self.ap.mode_name(self.tel.mode)} (failsafe)", now)
             return
         if self.tel.mode == self.ap.flight:
+            if self._mode_bad_since is not None and not self.ap.restream_setpoints:
+                self._resend_target = True  # GUIDED re-entered holds where it is: aim again
             self._mode_bad_since = None
             return
         if self._mode_bad_since is None:
@@ -486,6 +500,14 @@ class VehicleSession(SafetyMixin):
             self.events.append((now, f"{name} re-entered"))
             self._set_mode(self.ap.flight, name, armed=True)
 
+    def link_reconnected(self, now: float) -> None:
+        """The stream link connected again: the autopilot may have restarted, forgetting the
+        streams and parameters it was asked for (ArduPilot then sends HEARTBEAT only), so ask
+        again; the heartbeat's rejoin decides the rest (`_recover`)."""
+        if self.ever_heard and self.phase is not Phase.DONE:
+            self._configure()
+            self._resend_target = True
+
     def _recover(self, now: float) -> None:
         """After a rejoin: go on in offboard if still flying, else start over from preflight."""
         if self.phase in (Phase.LANDING, Phase.DONE, Phase.FAILED, Phase.CONNECTING):
@@ -495,6 +517,12 @@ class VehicleSession(SafetyMixin):
             return
         self.commands.clear()
         self._preflight_ok = False
+        # readiness from fresh SYS_STATUS only: what came before the rejoin may be from before
+        # a restart (a restarted ArduCopter refused to arm for 40 s while the old bits said go)
+        self.tel.health = self.tel.present = None
+        # a restarted autopilot forgot its streams and failsafe; the clear above dropped any
+        # request still in flight: ask again
+        self._configure()
         self._enter(Phase.PREFLIGHT, now)
 
 
