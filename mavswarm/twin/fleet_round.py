@@ -209,6 +209,9 @@ class FleetRound:
             msg = s.begin_round((float(lat[i]), float(lon[i])) if go else None, now)
             if msg is not None:
                 out.append((i, msg))
+        for s in self.sessions:  # a report taken while a vehicle was out (lost) is no round's
+            if not s.ready:
+                s.report = None
         self._awaited = {i for i in live if self.sessions[i].stale_rounds < STALE_SKIP_ROUNDS
                          and self.sessions[i].report is None}
         self._deadline = now + (self.spec.round_timeout_s if timeout_s is None else timeout_s)

@@ -360,8 +360,8 @@ def carries_report(session, frame: bytes) -> bool:
     """Whether `frame`, arriving now, could carry `session`'s report of this round: the
     reading after the vehicle arrived (vehicle sensor), or a position at the target (virtual
     sensor), while the twin waits for it. Reads the session; changes nothing."""
-    if session.report is not None or not session.awaiting_report:
-        return False
+    if session.report is not None or not session.awaiting_report or not session.ready:
+        return False  # a lost vehicle's frame is no round's report (`FleetRound.begin_round`)
     mid = msgid_of(frame)
     if mid not in (_POSITION_ID, _READING_ID) or len(frame) < 10:
         return False
