@@ -8,7 +8,7 @@ CRC-16/MCRF4XX with crc_extra checked by fastcrc, trailing-zero truncated payloa
 one struct unpack, strings NUL-stripped as pymavlink does. Anything else (signed frames,
 MAVLink 1, messages with arrays, unknown ids) is left to pymavlink (`decode_frame` returns
 `NOT_FAST`); a frame whose CRC does not match returns `BAD_CRC`. Both the twin's ingest
-(`twin.link`) and the emulator's (`sim_backend.wire`) use it, so there is one fast path.
+(`twin.link`) and the emulator's (`mavlink_codec.Codec`) use it, so there is one fast path.
 """
 
 from __future__ import annotations

@@ -209,6 +209,9 @@ class FleetRound:
             msg = s.begin_round((float(lat[i]), float(lon[i])) if go else None, now)
             if msg is not None:
                 out.append((i, msg))
+        for s in self.sessions:  # a report taken while a vehicle was out (lost) is no round's
+            if not s.ready:
+                s.report = None
         self._awaited = {i for i in live if self.sessions[i].stale_rounds < STALE_SKIP_ROUNDS
                          and self.sessions[i].report is None}
         self._deadline = now + (self.spec.round_timeout_s if timeout_s is None else timeout_s)
@@ -293,6 +296,11 @@ class FleetRound:
     def all(self, done: Callable[[VehicleSession], bool]) -> bool:
         """True when `done(s)` holds for every session."""
         return all(done(s) for s in self.sessions)
+
+    def needs_time(self, now: float, quiet_s: float) -> bool:
+        """True when some vehicle waits for telemetry its time standing still would never
+        bring (`VehicleSession.waits_for_telemetry`): a coupled lockstep should advance."""
+        return any(s.waits_for_telemetry(now, quiet_s) for s in self.sessions)
 
     def give_up(self, done: Callable[[VehicleSession], bool], reason: str, now: float) -> None:
         """Stop waiting for every vehicle for which `done` does not hold, for `reason`."""

@@ -31,8 +31,11 @@ from mavswarm.signing import unsigned_warning
 from mavswarm.twin.fleet_io import FleetIO, LinkOpenError
 from mavswarm.twin.fleet_round import FleetRound, RoundSpec, down, heard, settled
 from mavswarm.twin.link import Traffic
+from mavswarm.twin.radio import check_live_link, radio_plan
 from mavswarm.twin.results import RunFolder
 from mavswarm.twin.rounds import (
+    READVANCE_BLIND,
+    READVANCE_S,
     NoVehiclesError,
     RoundLoop,
     RoundsResult,
@@ -121,8 +124,9 @@ def run_mission(mission: Mission, out_dir: Path, progress: bool = True,
                 options: TwinOptions | None = None) -> int:
     """Fly `mission` live and write its run folder to `out_dir`; returns the exit code.
     Raises MissionError (nothing opened, nothing written) when its altitude layers exceed
-    flight.max_alt_m."""
+    flight.max_alt_m, or a link's round trip cannot fit in a round."""
     mission.flight.check_layers(mission.agents.count)
+    check_live_link(mission)
     with single_threaded_core():
         return asyncio.run(_run(mission, Path(out_dir), progress, options or TwinOptions()))
 
@@ -265,6 +269,8 @@ class LiveRun:
         self.urls: list[str] = []
         self._sockets = None
         self.lockstep = None  # emulated.LockstepControl of a coupled embedded fleet
+        self._advanced_s = -math.inf  # when the coupled fleet was last asked to advance
+        self._asked_at_ms = -1  # the newest boot time the vehicles had reported then
         self.exit_code: int | None = None
         self.message = ""
         self.stop_reason = ""
@@ -297,7 +303,8 @@ class LiveRun:
             vehicles=tuple(vehicle_story(sessions, channels, self.urls, starts, self.t0,
                                          self.end_states)),
             traffic=MappingProxyType(traffic_totals(self.io, rows, res.model_tx, tlog_frames)),
-            files=files)
+            files=files, session_errors=self.fr.session_errors if self.fr is not None else 0,
+            session_error=self.fr.session_error if self.fr is not None else "")
 
     async def main(self) -> int:
         """Open links, then the run folder, then fly; close everything whatever happens."""
@@ -337,8 +344,8 @@ class LiveRun:
         self.io = FleetIO(vehicles, self._on_message, round_traffic=self.traffic,
                           signing_key=key, gcs_forward=self.mission.gcs_forward,
                           compids=compids, on_gcs=self._on_gcs, sockets=self._sockets,
-                          decode=TWIN_DECODES, on_link_note=self._on_link_note,
-                          on_reconnect=self._on_reconnect)
+                          decode=TWIN_DECODES, radio=radio_plan(self.mission, sessions),
+                          on_link_note=self._on_link_note, on_reconnect=self._on_reconnect)
         await self.io.open()
 
     def _wave(self) -> int:
@@ -399,9 +406,12 @@ class LiveRun:
     # ---- waiting ------------------------------------------------------------------------
     async def until(self, done: Callable[[float], bool], timeout_s: float, *,
                     abort: asyncio.Event | None = None, poll_s: float = 0.02,
-                    report: Callable[[], None] | None = None) -> bool:
+                    report: Callable[[], None] | None = None, let_time_pass: bool = False,
+                    ) -> bool:
         """Wait until `done(now)` (server clock), False after `timeout_s`; raises SignalStopError
-        when `abort` (default: the first signal) is set. `report` runs about twice a second."""
+        when `abort` (default: the first signal) is set. `report` runs about twice a second.
+        With `let_time_pass`, a coupled lockstep fleet is asked to advance whenever a vehicle
+        waits for telemetry only its time brings (`_let_time_pass`)."""
         abort = self.stop.event if abort is None else abort
         deadline = time.monotonic() + timeout_s
         shown = -math.inf
@@ -413,6 +423,8 @@ class LiveRun:
                 return True
             if now >= deadline:
                 return False
+            if let_time_pass:
+                self._let_time_pass(now)
             if report is not None and now - shown >= 0.5:
                 shown = now
                 report()
@@ -422,6 +434,36 @@ class LiveRun:
                     await self.wake.wait()
             except TimeoutError:  # the poll period passed: look again
                 pass
+
+    def _advance(self) -> None:
+        """Ask the coupled fleet for one jump of its time, once the frames sent so far are at
+        the vehicles: the ADVANCE is the simulator's clock, out of band, so on a delayed link
+        it waits out the radio's longest one-way delay (latency + jitter) and a round's jump
+        starts with its setpoints delivered (or lost: that vehicle keeps its last one)."""
+        self._advanced_s = time.monotonic()
+        radio = self.io.radio if self.io is not None else None
+        delay = radio.imp.latency_s + radio.imp.jitter_s if radio is not None else 0.0
+        if delay > 0:
+            asyncio.get_running_loop().call_later(delay, self._advance_now)
+        else:
+            self._advance_now()
+
+    def _advance_now(self) -> None:
+        if self.lockstep is not None and self.lockstep.sock.fileno() >= 0:  # not yet closed
+            self.lockstep.advance()
+
+    def _let_time_pass(self, now: float) -> None:
+        """Coupled lockstep, outside the rounds: time stands still, so a vehicle whose last
+        fix was lost (climbing, landing, preflight) would never send another; ask the fleet
+        to advance at most every READVANCE_S while one waits so (none on a clean run), and
+        again only once the last jump is seen to have run (as `RoundLoop._collect`)."""
+        if (self.lockstep is None or now - self._advanced_s < READVANCE_S
+                or not self.fr.needs_time(now, READVANCE_S)):
+            return
+        newest = max(s.tel.last_boot_ms for s in self.fr.sessions)
+        if newest > self._asked_at_ms or now - self._advanced_s >= READVANCE_BLIND * READVANCE_S:
+            self._asked_at_ms = newest  # the last jump ran (or we waited long enough): ask
+            self._advance()
 
     async def _poll_forever(self) -> None:
         """Send what the fleet round has due, every `tick_s` (the poll task)."""
@@ -436,9 +478,10 @@ class LiveRun:
             self.mission, self.fr, self.folder, self.traffic, self.progress, send=self._send,
             wait=lambda done, timeout: self.until(done, timeout, poll_s=0.05),
             tlog=self.tlog, vehicle_clock=self._vehicle_clock(),
-            on_begin=self.lockstep.advance if self.lockstep is not None else None,
+            on_begin=self._advance if self.lockstep is not None else None,
             on_round=(lambda t: self.opts.on_round(t, self.fleet))
             if self.opts.on_round is not None else None)
+        self.loop.radio = self.io.radio
         code = EXIT_FAILED
         async with asyncio.TaskGroup() as tg:
             poller = tg.create_task(self._poll_forever())
@@ -481,7 +524,7 @@ class LiveRun:
         need = max(1, math.ceil(f.min_live_fraction * n - 1e-9))
         self.stage = "connecting"
         await self.until(lambda _: fr.all(heard), f.connect_timeout_s,
-                         report=self._phases("start-up"))
+                         report=self._phases("start-up"), let_time_pass=True)
         now = time.monotonic()
         for s in fr.sessions:
             if not heard(s):  # a TCP link says why (e.g. "connection ... refused")
@@ -494,7 +537,7 @@ class LiveRun:
                                                                      "answered", self.urls))
         self.stage = "start-up"
         await self.until(lambda _: fr.all(settled), self.opts.startup_timeout_s,
-                         report=self._phases("start-up"))
+                         report=self._phases("start-up"), let_time_pass=True)
         self._phases("start-up")(final=True)
         fr.give_up(settled, "start-up timed out in {phase}", time.monotonic())
         live = len(fr.live())
@@ -528,7 +571,7 @@ class LiveRun:
         timeout = self.mission.flight.land_timeout_s if timeout is None else timeout
         try:
             await self.until(lambda _: fr.all(down), timeout, abort=self.stop.hard,
-                             report=self._phases("landing"))
+                             report=self._phases("landing"), let_time_pass=True)
         except SignalStopError:  # a second signal: stop waiting, report what is still up
             pass
         finally:

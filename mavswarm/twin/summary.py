@@ -34,6 +34,8 @@ class RunReport:
     vehicles: tuple[dict, ...]  # vehicle_story
     traffic: MappingProxyType  # traffic_totals
     files: tuple[str, ...]
+    session_errors: int = 0  # session polls that raised (counted; the others kept going)
+    session_error: str = ""  # the last of them: "vehicle i: Type: message"
 
     @property
     def stop(self) -> str:
@@ -74,6 +76,8 @@ def vehicle_story(sessions, channels, urls: list[str], starts: list[float], t0: 
                      "result": r.result, "attempts": r.attempts}
                     for r in s.commands.log if r.result != "ACCEPTED"]
         traffic = ch.traffic if ch is not None else Traffic()
+        radio = ch.transport.radio if ch is not None and ch.transport is not None \
+            and not ch.shared_link else None  # a shared link's radio is the whole link's
         out.append({
             "index": s.index, "sysid": s.sysid, "url": urls[s.index] if urls else None,
             "autopilot": s.ap.name if s.ever_heard else None,
@@ -86,6 +90,7 @@ def vehicle_story(sessions, channels, urls: list[str], starts: list[float], t0: 
             "rx": dict(zip(("msgs", "bytes"), traffic.total(RX), strict=True)),
             "tx": dict(zip(("msgs", "bytes"), traffic.total(TX), strict=True)),
             "drops": dict(traffic.drops),
+            "radio": radio.tally.fields() if radio is not None else None,
         })
     return out
 
@@ -106,18 +111,36 @@ def traffic_totals(io, rows: list[dict], model_tx: int, tlog_frames: int) -> dic
     decision_bytes = sum(r["decision_bytes"] for r in rows if r["round"] > 0)
     n_rx, b_rx = total.total(RX)
     n_tx, b_tx = total.total(TX)
+    radio = io.radio if io is not None else None
+    background = n_rx + n_tx - decision
+    if radio is not None:  # measured on the wire: what the vehicles sent, lost frames too
+        f = radio.total.fields()
+        background = f["up_background_sent"] + f["down_background_sent"]
     return {
         "by_type": total.as_dict(),
         "rx_msgs": n_rx, "rx_bytes": b_rx, "tx_msgs": n_tx, "tx_bytes": b_tx,
         "decision_msgs": decision, "decision_bytes": decision_bytes,
-        "background_msgs": n_rx + n_tx - decision,
-        "background": _background(total, decision_rx, decision_tx),
+        "background_msgs": background,
+        "background": _background(total, decision_rx if radio is None else sum(
+            r["up_decision_delivered"] for r in rows if r["round"] > 0), decision_tx),
         "model_tx": model_tx,
         "dropped": sum(total.drops.values()),
         "gcs_forwarded_frames": io.gcs_frames if io is not None else 0,
         "gcs_to_vehicle_frames": io.gcs_to_vehicles if io is not None else 0,
         "tlog_frames": tlog_frames,
+        "radio": _radio(radio, rows),
     }
+
+
+def _radio(radio, rows: list[dict]) -> dict | None:
+    """The radio's impairment and frame totals, plus the mean per round (rounds >= 1)."""
+    if radio is None:
+        return None
+    out = radio.summary()
+    flown = [r for r in rows if r["round"] > 0]
+    out["per_round_mean"] = {k: sum(r[k] for r in flown) / len(flown)
+                             for k in out["frames"]} if flown else {}
+    return out
 
 
 def _background(total: Traffic, decision_rx: int, decision_tx: int) -> dict[str, int]:
@@ -154,6 +177,7 @@ def build_summary(r: RunReport) -> dict:
                      if v["end_state"] in ("airborne", "unreachable")],
         "lost": lost, "lost_ever": ever, "lost_at_end": at_end,
         "traffic": dict(r.traffic),
+        "session_errors": {"count": r.session_errors, "last": r.session_error or None},
         "vehicles": list(r.vehicles),
         "files": list(r.files),
     }

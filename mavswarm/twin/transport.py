@@ -16,6 +16,10 @@ URLs, pymavlink or MAVSDK style (`udpin:H:P` and `udpin://H:P` are the same):
   (raw termios, no pyserial).
 Hosts are IPv4 addresses or `localhost` (no name lookups at run time); anything else is
 rejected when the mission loads, naming the URL.
+
+The radio (`mavswarm.twin.radio`): a transport given a `radio` (or, on a shared UDP port, a
+`radio_for(address)` factory) passes every frame through it, both directions: lost, delayed,
+counted. It sits here, below the codec, so it works unchanged against real autopilots.
 """
 
 from __future__ import annotations
@@ -30,6 +34,12 @@ import termios
 import tty
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from mavswarm.mavlink_codec import StreamFramer, split_datagram
+
+if TYPE_CHECKING:
+    from mavswarm.twin.radio import LinkRadio
 
 # 0 keeps the OS default (about 200 kB). Deliberately small: when a fast fleet outruns the
 # server, the kernel drops the oldest telemetry instead of queueing seconds of stale positions
@@ -148,13 +158,19 @@ class Transport:
     """One open link: feeds received bytes (and, for UDP, the sender) to `on_data`;
     `send(bytes[, addr])` writes them out. `multi`: a UDP port serving many senders (no peer
     lock; the caller answers each at its own address). `sock`: an already bound UDP socket.
-    `on_link(event, text)`: a TCP stream (re)connected or closed (the caller resets its parser
-    and may log `text`); `last_error` says why the TCP client is not connected."""
+    `radio` / `radio_for(address)`: the link's radio (module docstring); `on_link(event,
+    text)`: a TCP stream (re)connected or closed (the caller resets its parser and may log
+    `text`); `last_error` says why the TCP client is not connected."""
 
     def __init__(self, endpoint: Endpoint, on_data: OnData, on_drop: OnDrop | None = None,
                  multi: bool = False, sock: socket.socket | None = None,
+                 radio: LinkRadio | None = None,
+                 radio_for: Callable[[Address], LinkRadio] | None = None,
                  on_link: OnLink | None = None) -> None:
         self.endpoint = endpoint
+        self.radio = radio
+        self.radio_for = radio_for
+        self._framer = StreamFramer() if radio is not None else None
         self.on_data = on_data
         self.on_drop = on_drop or (lambda _kind: None)
         self.multi = multi
@@ -239,7 +255,13 @@ class Transport:
             self.on_drop("serial_error")
             return
         if data:
+            self._stream_data(data)
+
+    def _stream_data(self, data: bytes) -> None:
+        if self.radio is None:
             self.on_data(data, None)
+        else:
+            self.radio.uplink(self._framer.feed(data), lambda f: self.on_data(f, None))
 
     async def _tcp_connect(self) -> asyncio.StreamReader | None:
         """One connection attempt: the reader, or None (why in `last_error`); an error that
@@ -305,9 +327,11 @@ class Transport:
 
     async def _read_stream(self, reader: asyncio.StreamReader) -> str:
         """Feed the stream to `on_data` until it ends; says how it ended."""
+        if self._framer is not None:  # a new connection: no partial frame from the last one
+            self._framer.buf.clear()
         try:
             while data := await reader.read(65536):
-                self.on_data(data, None)
+                self._stream_data(data)
         except ConnectionError as exc:
             return f"connection {type(exc).__name__}"
         return "closed by the peer"
@@ -316,13 +340,30 @@ class Transport:
         if self.peer is not None and addr != self.peer:
             self.on_drop("foreign_address")
             return
+        radio = self.radio if self.radio_for is None else self.radio_for(addr)
+        if radio is None:
+            self._accept_datagram(data, addr)
+        else:
+            radio.uplink(split_datagram(data), lambda f: self._accept_datagram(f, addr))
+
+    def _accept_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         accepted = self.on_data(data, addr)
         if self.peer is None and accepted and not self.multi:
             self.peer = addr
 
     def send(self, data: bytes, addr: Address | None = None) -> bool:
         """Write `data` (to `addr` on a multi-sender UDP port); False (counted as a drop) when
-        there is nobody to send to yet."""
+        there is nobody to send to yet. Through a radio: True once the radio has it (lost or
+        delayed frames included)."""
+        radio = self.radio
+        if self.radio_for is not None and addr is not None:
+            radio = self.radio_for(addr)
+        if radio is not None:
+            radio.downlink(split_datagram(data), lambda f: self._send_now(f, addr))
+            return True
+        return self._send_now(data, addr)
+
+    def _send_now(self, data: bytes, addr: Address | None) -> bool:
         if self._udp is not None:
             dest = addr if addr is not None else self.peer
             if dest is None or self._udp.fileno() < 0:
@@ -355,8 +396,11 @@ class Transport:
         return False
 
     def close(self) -> None:
-        """Close the socket / stream / device (idempotent)."""
+        """Close the socket / stream / device (idempotent); frames still in flight on the
+        radio are dropped."""
         self._closed = True
+        if self.radio is not None:
+            self.radio.close()
         if self._udp is not None and self._udp.fileno() >= 0:
             with contextlib.suppress(Exception):
                 asyncio.get_running_loop().remove_reader(self._udp.fileno())

@@ -92,6 +92,8 @@ class VehicleSession(SafetyMixin):
     stale_rounds: int = 0  # consecutive live rounds without a fresh report
     streams_confirmed: bool = False  # the streams turned off were seen to stop
     ap: Autopilot = PX4  # the autopilot's table, from its first HEARTBEAT
+    orders: int = 0  # rounds that gave this vehicle a new setpoint (the radio's accounting)
+    position_s: float = -math.inf  # server time of the last GLOBAL_POSITION_INT taken in
 
     def __post_init__(self) -> None:
         self.commands = CommandQueue(self.sysid, self.compid, self.cfg.retry_s, self.cfg.attempts)
@@ -157,10 +159,13 @@ class VehicleSession(SafetyMixin):
         if msg.time_boot_ms + 10_000 < t.pos_boot_ms:  # the vehicle rebooted
             self._round_ref_ms = -1
             t.reading_boot_ms = -1
+        elif msg.time_boot_ms < t.pos_boot_ms:  # an older fix overtaken on the wire (jitter)
+            return
         t.lat_deg, t.lon_deg = msg.lat * 1e-7, msg.lon * 1e-7
         t.alt_m, t.rel_alt_m = msg.alt * 1e-3, msg.relative_alt * 1e-3
         t.speed_m_s = math.hypot(msg.vx, msg.vy) * 0.01
         t.pos_boot_ms = t.last_boot_ms = msg.time_boot_ms
+        self.position_s = now
         t.pos_bytes = len(msg.get_msgbuf())
         if not self._home_seen:  # until HOME_POSITION says: ArduPilot sends zeros before
             t.home_alt_m = t.alt_m - t.rel_alt_m  # its GPS fix, so keep this up to date
@@ -232,6 +237,7 @@ class VehicleSession(SafetyMixin):
         self._waiting = True
         if target is None or self.target is None:
             return None
+        self.orders += 1
         return self._setpoint(now)
 
     def _make_report(self, reading: float | None, boot_ms: int, nbytes: int) -> None:
@@ -240,13 +246,36 @@ class VehicleSession(SafetyMixin):
         self._waiting = False
 
     def _at_target(self, boot_ms: int) -> bool:
+        t = self.tel
+        return self.reaches_target(t.lat_deg, t.lon_deg, t.alt_m, t.speed_m_s, boot_ms)
+
+    def reaches_target(self, lat: float, lon: float, alt_m: float, speed_m_s: float,
+                       boot_ms: int) -> bool:
+        """Whether a fix (position, speed, boot time) counts as this round's arrival."""
         if self.target is None or boot_ms <= self._round_ref_ms:
             return False
-        t = self.tel
-        d = horizontal_distance_m(t.lat_deg, t.lon_deg, self.target[0], self.target[1])
-        dz = abs(t.alt_m - (t.home_alt_m + self.cfg.layer_alt_m))
+        d = horizontal_distance_m(lat, lon, self.target[0], self.target[1])
+        dz = abs(alt_m - (self.tel.home_alt_m + self.cfg.layer_alt_m))
         return (d <= self.cfg.arrival_tolerance_m and dz <= max(1.0, self.cfg.arrival_tolerance_m)
-                and t.speed_m_s <= self.cfg.settle_speed_m_s)
+                and speed_m_s <= self.cfg.settle_speed_m_s)
+
+    def waits_for_telemetry(self, now: float, quiet_s: float) -> bool:
+        """Whether this twin waits for telemetry that only the vehicle's passing time brings
+        (in preflight without a fix, climbing to its layer, landing) and heard no position
+        for `quiet_s`: a client-coupled lockstep's time stands still between rounds, so a lost
+        last fix would otherwise never be followed by another."""
+        if self.lost or now - self.position_s < quiet_s:
+            return False
+        if self.phase is Phase.PREFLIGHT:
+            return self.tel.pos_boot_ms < 0
+        if self.phase is Phase.LANDING:
+            return not self.confirmed_down
+        return self.phase is Phase.CLIMBING
+
+    @property
+    def awaiting_report(self) -> bool:
+        """A round is open and its report has not come yet."""
+        return self._waiting
 
     def _setpoint(self, now: float) -> mavlink2.MAVLink_message:
         self._last_sp_s = now
