@@ -163,13 +163,10 @@ def _fused_rounds(mission: Mission, rng: BatchRng, pos: np.ndarray, d_hat: np.nd
     pso_method = "standard_normal" if p.random == "normal" else "random"
     pso_cols = 4 if p.random == "uniform2" else 2
     sigma = mission.sensor.sigma_m
-    per_agent = pso_cols + (sigma != 0) + k * picking + u_width * (lossy and kind != 2)
-    block = fused.block_rounds(R, N, per_agent)
     chan_keys = rng.pair_keys("channel") if lossy and kind == 2 else np.zeros(R, np.uint64)
     state_arrays = tuple(np.ascontiguousarray(a, dtype=np.float64) for a in (
         pos, d_hat, state.vel_m, state.best_d_m, state.best_pos_m, state.nbest_d_m,
         state.nbest_pos_m, state.report_d_m, state.report_pos_m))
-    dummy4, dummy3 = np.zeros((1, 1, 1, 1), np.float32), np.zeros((1, 1, 1), np.float32)
     books = (spent, active, stopped, last_round)
     out_curves = (curves["mean_m"], curves["median_m"], curves["within"], tx)
     traj_arr = traj if traj is not None else np.zeros((1, 0, N, 2), np.float32)
@@ -181,14 +178,17 @@ def _fused_rounds(mission: Mission, rng: BatchRng, pos: np.ndarray, d_hat: np.nd
     pso = (float(p.c1), float(p.c2), float(p.inertia), float(p.v_max_m))
     stop = (bool(m.stop_at_fraction), float(m.fraction),
             -1 if sch.budget_total is None else int(sch.budget_total))
+    none = (np.zeros(R, np.uint64), 0)  # a stream the kernel does not read
     t = 1
     while t <= T:
-        b = min(block, T - t + 1)
-        draws = (rng.block32("pso", pso_method, (N, pso_cols), b),
-                 rng.block32("sensor", "standard_normal", (N,), b) if sigma != 0 else dummy3,
-                 rng.block32("scheme", "random", (N, k), b) if picking else dummy4,
-                 rng.block32("channel", "random", (N, u_width), b)
-                 if lossy and kind != 2 else dummy4)
+        b = min(fused.MAX_BLOCK, T - t + 1)
+        # the streams the per-round path would draw, in its shapes, b calls each
+        draws = (*rng.claim("pso", pso_method, (N, pso_cols), b),
+                 *(rng.claim("sensor", "standard_normal", (N,), b) if sigma != 0 else none),
+                 *(rng.claim("scheme", "random", (N, k), b) if picking else none),
+                 *(rng.claim("channel", "random", (N, u_width), b)
+                   if lossy and kind != 2 else none),
+                 p.random == "normal", pso_cols, u_width)
         fused.run_rounds(kind, t, b, T, world, state_arrays, draws, scheme, pso, stop, books,
                          out_curves, traj_arr)
         if on_round is not None:

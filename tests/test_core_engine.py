@@ -1,10 +1,12 @@
 """Seeds, batch independence, neighbour search paths, and the paper's qualitative results."""
 
+import math
+
 import numpy as np
 import pytest
 
 from mavswarm.core.channel import ChannelConfig
-from mavswarm.core.rng import BatchRng, pair_uniforms
+from mavswarm.core.rng import BatchRng, fill_normal32, fill_uniform32, pair_uniforms
 from mavswarm.core.schemes import SchemeConfig, exchange
 from mavswarm.mission import AgentsSpec, Mission
 from mavswarm.montecarlo import simulate
@@ -30,12 +32,43 @@ def test_run_depends_only_on_seed_and_index(scheme):
     assert not np.array_equal(big.final_pos_m, other.final_pos_m)
 
 
-def test_prefetched_draws_equal_one_at_a_time():
-    a, b = BatchRng(3, 2), BatchRng(3, 2)
-    many = [a.random("pso", (7, 2)) for _ in range(100)]
-    g = b.generators("pso", ("random", (7, 2)))
-    one = [np.stack([x.random((7, 2), dtype=np.float32) for x in g]) for _ in range(100)]
-    np.testing.assert_array_equal(np.array(many), np.array(one))
+def test_block_and_in_kernel_draws_equal_one_call_per_round():
+    """Counter-based draws: a block of calls, the kernels' own fill functions (what the
+    compiled loop computes) and one call per round give the same values; a run's values do
+    not depend on the batch; other streams and shapes are different values."""
+    a, b, c = BatchRng(3, 2), BatchRng(3, 2), BatchRng(3, [1])
+    for method, fill in (("random", fill_uniform32), ("standard_normal", fill_normal32)):
+        one = np.array([a._draw("pso", method, (7, 2)) for _ in range(100)])  # (100, R, 7, 2)
+        block = b.block32("pso", method, (7, 2), 100)  # (R, 100, 7, 2)
+        np.testing.assert_array_equal(one, block.swapaxes(0, 1))
+        keys, c0 = BatchRng(3, 2).claim("pso", method, (7, 2), 100)
+        out = np.empty(14, np.float32)
+        for t in (0, 57, 99):
+            fill(keys[1], c0 + t, out)
+            np.testing.assert_array_equal(out.reshape(7, 2), one[t, 1])
+        np.testing.assert_array_equal(np.array([c._draw("pso", method, (7, 2))[0]
+                                                for _ in range(100)]), one[:, 1])
+    other = BatchRng(3, 2)
+    assert not np.array_equal(other.random32("pso", (7, 2)), other.random32("sensor", (7, 2)))
+    assert not np.array_equal(BatchRng(3, 2).random32("pso", (7, 3))[:, :, :2], one[0])
+
+
+def test_counter_based_draws_have_their_distributions():
+    """24-bit uniforms on [0, 1) and ziggurat normals, checked against the exact CDFs with
+    Kolmogorov-Smirnov on 200,000 values (fixed seed; the bound 0.005 is above the 0.1 %
+    critical value 1.95/sqrt(n) = 0.0044, and a 1 % error in the normals' scale would
+    exceed it)."""
+    rng = BatchRng(11, 2)
+    u = np.sort(rng.random32("pso", (100_000,)).ravel().astype(np.float64))
+    z = np.sort(rng.normal32("sensor", (100_000,)).ravel().astype(np.float64))
+    n = u.size
+    hi, lo = np.arange(1, n + 1) / n, np.arange(n) / n
+    assert max(np.max(hi - u), np.max(u - lo)) < 0.005
+    assert u[0] >= 0.0 and u[-1] < 1.0
+    cdf = 0.5 * (1.0 + np.array([math.erf(x / math.sqrt(2.0)) for x in z]))
+    assert max(np.max(hi - cdf), np.max(cdf - lo)) < 0.005
+    assert abs(z.mean()) < 0.01 and abs(z.std() - 1.0) < 0.01
+    assert z.min() < -3.5 and z.max() > 3.5  # the tails are there (ziggurat's base strip)
 
 
 def test_ten_thousand_agents_d2d_round_runs():

@@ -37,7 +37,8 @@ def test_compiled_loop_equals_one_round_per_call(name):
     mission = Mission(rounds=70, agents=AgentsSpec(agents), scheme=scheme,
                       pso=PsoParams(random=opt.get("random", "uniform")),
                       sensor=SensorSpec(sigma_m=opt.get("sigma", 1.0)),
-                      metrics=MetricsSpec(stop_at_fraction=opt.get("stop", False)))
+                      metrics=MetricsSpec(stop_at_fraction=opt.get("stop", False),
+                                          fraction=0.6 if opt.get("stop") else 0.9))
     seen = []
     a = simulate(mission, runs=5, seed=8, run_offset=3, per_round=True, keep_trajectories=2)
     b = simulate(mission, runs=5, seed=8, run_offset=3, keep_trajectories=2,

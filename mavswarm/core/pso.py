@@ -113,13 +113,11 @@ def update(state: SwarmState, pos_m: np.ndarray, d_hat_m: np.ndarray, fresh: np.
     """
     width, height = (np.inf, np.inf) if bounds_m is None else (float(bounds_m[0]),
                                                              float(bounds_m[1]))
-    if r.shape[2] == 2:  # one scalar per agent: the same weight on both axes
-        r = r[:, :, [0, 0, 1, 1]]
     kernel = _update_parallel if use_parallel(*d_hat_m.shape) else _update_serial
     out = kernel(pos_m, d_hat_m, state.vel_m, state.best_d_m, state.best_pos_m,
                   state.nbest_d_m, state.nbest_pos_m, state.report_d_m, state.report_pos_m,
                   fresh, heard_d_m, heard_pos_m, move, executed, r, params.c1, params.c2,
-                  params.inertia, params.v_max_m, r.shape[2] == 4, bounds_m is not None,
+                  params.inertia, params.v_max_m, bounds_m is not None,
                   width, height)
     vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, target = out
     return SwarmState(vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos,
@@ -128,8 +126,7 @@ def update(state: SwarmState, pos_m: np.ndarray, d_hat_m: np.ndarray, fresh: np.
 
 @njit(cache=True)
 def _update_serial(pos, d_hat, vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, fresh,
-            heard_d, heard_pos, move, executed, r, c1, c2, w, vmax, per_axis, clamp, width,
-            height):
+            heard_d, heard_pos, move, executed, r, c1, c2, w, vmax, clamp, width, height):
     o_vel, o_best_pos, o_nbest_pos = np.empty_like(vel), np.empty_like(best_pos), \
         np.empty_like(nbest_pos)
     o_rep_pos, target = np.empty_like(rep_pos), np.empty_like(pos)
@@ -138,16 +135,15 @@ def _update_serial(pos, d_hat, vel, best_d, best_pos, nbest_d, nbest_pos, rep_d,
     for ri in range(d_hat.shape[0]):
         _update_run(pos[ri], d_hat[ri], vel[ri], best_d[ri], best_pos[ri], nbest_d[ri],
                     nbest_pos[ri], rep_d[ri], rep_pos[ri], fresh[ri], heard_d[ri],
-                    heard_pos[ri], move[ri], executed[ri], r[ri], c1, c2, w, vmax, per_axis,
-                    clamp, width, height, o_vel[ri], o_best_d[ri], o_best_pos[ri],
+                    heard_pos[ri], move[ri], executed[ri], r[ri], c1, c2, w, vmax, clamp,
+                    width, height, o_vel[ri], o_best_d[ri], o_best_pos[ri],
                     o_nbest_d[ri], o_nbest_pos[ri], o_rep_d[ri], o_rep_pos[ri], target[ri])
     return o_vel, o_best_d, o_best_pos, o_nbest_d, o_nbest_pos, o_rep_d, o_rep_pos, target
 
 
 @njit(parallel=True, cache=True)
 def _update_parallel(pos, d_hat, vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, fresh,
-            heard_d, heard_pos, move, executed, r, c1, c2, w, vmax, per_axis, clamp, width,
-            height):
+            heard_d, heard_pos, move, executed, r, c1, c2, w, vmax, clamp, width, height):
     o_vel, o_best_pos, o_nbest_pos = np.empty_like(vel), np.empty_like(best_pos), \
         np.empty_like(nbest_pos)
     o_rep_pos, target = np.empty_like(rep_pos), np.empty_like(pos)
@@ -156,74 +152,56 @@ def _update_parallel(pos, d_hat, vel, best_d, best_pos, nbest_d, nbest_pos, rep_
     for ri in prange(d_hat.shape[0]):
         _update_run(pos[ri], d_hat[ri], vel[ri], best_d[ri], best_pos[ri], nbest_d[ri],
                     nbest_pos[ri], rep_d[ri], rep_pos[ri], fresh[ri], heard_d[ri],
-                    heard_pos[ri], move[ri], executed[ri], r[ri], c1, c2, w, vmax, per_axis,
-                    clamp, width, height, o_vel[ri], o_best_d[ri], o_best_pos[ri],
+                    heard_pos[ri], move[ri], executed[ri], r[ri], c1, c2, w, vmax, clamp,
+                    width, height, o_vel[ri], o_best_d[ri], o_best_pos[ri],
                     o_nbest_d[ri], o_nbest_pos[ri], o_rep_d[ri], o_rep_pos[ri], target[ri])
     return o_vel, o_best_d, o_best_pos, o_nbest_d, o_nbest_pos, o_rep_d, o_rep_pos, target
 
 
 @njit(cache=True)
 def _update_run(pos, d_hat, vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, fresh,
-                heard_d, heard_pos, move, on, r, c1, c2, w, vmax, per_axis, clamp, width,
-                height, o_vel, o_best_d, o_best_pos, o_nbest_d, o_nbest_pos, o_rep_d,
-                o_rep_pos, target):
-    """One run of `update` (its arrays without the runs axis)."""
+                heard_d, heard_pos, move, on, r, c1, c2, w, vmax, clamp, width, height, o_vel,
+                o_best_d, o_best_pos, o_nbest_d, o_nbest_pos, o_rep_d, o_rep_pos, target):
+    """One run of `update` (its arrays without the runs axis). r is (N,2) [r1, r2] or (N,4)
+    [r1x, r1y, r2x, r2y]. Each agent's outputs are written after all its inputs are read,
+    so the outputs may be the inputs themselves (the offline loop updates in place)."""
     if not on:  # the run did not execute: everything holds
         o_vel[:], o_best_d[:], o_best_pos[:] = vel, best_d, best_pos
         o_nbest_d[:], o_nbest_pos[:], o_rep_d[:], o_rep_pos[:] = nbest_d, nbest_pos, rep_d, \
             rep_pos
         target[:] = pos
         return
-    _tell_run(pos, d_hat, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, fresh,
-              heard_d, heard_pos, o_best_d, o_best_pos, o_nbest_d, o_nbest_pos, o_rep_d,
-              o_rep_pos)
-    _ask_run(pos, vel, o_best_pos, o_nbest_pos, move, r, c1, c2, w, vmax, o_vel, target)
-    if clamp:  # targets on the map; the velocity is what the agent really flies
-        for i in range(d_hat.size):
-            if move[i]:
-                tx = min(max(target[i, 0], 0.0), width)
-                ty = min(max(target[i, 1], 0.0), height)
-                target[i, 0], target[i, 1] = tx, ty
-                o_vel[i, 0], o_vel[i, 1] = tx - pos[i, 0], ty - pos[i, 1]
-
-
-@njit(cache=True)
-def _tell_run(pos, d_hat, best_d, best_pos, nbest_d, nbest_pos, rep_d, rep_pos, fresh,
-              heard_d, heard_pos, o_best_d, o_best_pos, o_nbest_d, o_nbest_pos, o_rep_d,
-              o_rep_pos):
-    """Algorithm 1 lines 8-15: reports, own best, neighbourhood best (only ever improve)."""
+    a = r.shape[1] // 4  # 1 for per-axis weights, 0 for one scalar per agent
+    c1y, c2x, c2y = a, 1 + a, 1 + 2 * a
     for i in range(d_hat.size):
+        # Algorithm 1 lines 8-15: reports, own best, neighbourhood best (only ever improve)
         px, py, d = pos[i, 0], pos[i, 1], d_hat[i]
         f = fresh[i]
-        o_rep_d[i] = d if f else rep_d[i]
-        o_rep_pos[i, 0] = px if f else rep_pos[i, 0]
-        o_rep_pos[i, 1] = py if f else rep_pos[i, 1]
-        own = f and d < best_d[i]
-        o_best_d[i] = d if own else best_d[i]
-        o_best_pos[i, 0] = px if own else best_pos[i, 0]
-        o_best_pos[i, 1] = py if own else best_pos[i, 1]
+        rd, rx, ry = rep_d[i], rep_pos[i, 0], rep_pos[i, 1]
+        o_rep_d[i] = d if f else rd
+        o_rep_pos[i, 0] = px if f else rx
+        o_rep_pos[i, 1] = py if f else ry
+        bd, bx, by = best_d[i], best_pos[i, 0], best_pos[i, 1]
+        own = f and d < bd
+        bd, bx, by = (d, px, py) if own else (bd, bx, by)
+        o_best_d[i], o_best_pos[i, 0], o_best_pos[i, 1] = bd, bx, by
+        gd, gx, gy = nbest_d[i], nbest_pos[i, 0], nbest_pos[i, 1]
         hd = heard_d[i]
-        heard = hd < nbest_d[i]
-        o_nbest_d[i] = hd if heard else nbest_d[i]
-        o_nbest_pos[i, 0] = heard_pos[i, 0] if heard else nbest_pos[i, 0]
-        o_nbest_pos[i, 1] = heard_pos[i, 1] if heard else nbest_pos[i, 1]
-
-
-@njit(cache=True)
-def _ask_run(pos, vel, best_pos, nbest_pos, move, r, c1, c2, w, vmax, o_vel, target):
-    """Eq. (1), |v| <= v_max by rescaling, eq. (2); agents that do not move hold."""
-    for i in range(pos.shape[0]):
-        px, py = pos[i, 0], pos[i, 1]
+        if hd < gd:
+            gd, gx, gy = hd, heard_pos[i, 0], heard_pos[i, 1]
+        o_nbest_d[i], o_nbest_pos[i, 0], o_nbest_pos[i, 1] = gd, gx, gy
+        # eq. (1), |v| <= v_max by rescaling, eq. (2); agents that do not move hold
         vx0, vy0 = vel[i, 0], vel[i, 1]
-        vx = w * vx0 + (c1 * r[i, 0]) * (best_pos[i, 0] - px) + (c2 * r[i, 2]) * \
-            (nbest_pos[i, 0] - px)
-        vy = w * vy0 + (c1 * r[i, 1]) * (best_pos[i, 1] - py) + (c2 * r[i, 3]) * \
-            (nbest_pos[i, 1] - py)
+        vx = w * vx0 + (c1 * r[i, 0]) * (bx - px) + (c2 * r[i, c2x]) * (gx - px)
+        vy = w * vy0 + (c1 * r[i, c1y]) * (by - py) + (c2 * r[i, c2y]) * (gy - py)
         speed = math.sqrt(vx * vx + vy * vy)  # not hypot (10x slower); metres never overflow
         if speed > vmax:
             vx, vy = vx * vmax / speed, vy * vmax / speed
         m = move[i]
+        tx, ty = (px + vx, py + vy) if m else (px, py)
+        if clamp and m:  # targets on the map; the velocity is what the agent really flies
+            tx, ty = min(max(tx, 0.0), width), min(max(ty, 0.0), height)
+            vx, vy = tx - px, ty - py
         o_vel[i, 0] = vx if m else vx0
         o_vel[i, 1] = vy if m else vy0
-        target[i, 0] = px + vx if m else px
-        target[i, 1] = py + vy if m else py
+        target[i, 0], target[i, 1] = tx, ty
