@@ -58,24 +58,30 @@ def _bs_exchange_parallel(pos, d_hat, present, asking, k_run, u_pick, u_chan, lo
 @njit(cache=True)
 def _bs_run(pos, d_hat, present, asking, k, u_pick, u_chan, lossy, keep, heard_d, heard_pos):
     """One run of `bs_exchange`; returns its transmissions."""
-    plist = np.flatnonzero(present)
-    n_p = plist.size
+    N = d_hat.size
+    n_p = 0
+    for i in range(N):
+        n_p += present[i]
+    everyone = n_p == N  # the offline case: ranks are agent indices, no index list needed
+    plist = np.empty(0, dtype=np.int64) if everyone else np.flatnonzero(present)
     pool = n_p - 1
     k = min(k, pool)
     if k <= 0:
         return 0
     full = k == pool
-    all_ask = True
-    for i in plist:
-        all_ask = all_ask and asking[i]
-    if full and all_ask and not lossy:  # full exchange: the best of the others
+    all_ask = full and not lossy
+    for rank in range(n_p if all_ask else 0):
+        all_ask = all_ask and asking[rank if everyone else plist[rank]]
+    if all_ask:  # full exchange without loss: the best of the others
         b1 = b2 = -1
-        for i in plist:
+        for rank in range(n_p):
+            i = rank if everyone else plist[rank]
             if b1 < 0 or d_hat[i] < d_hat[b1]:
                 b1, b2 = i, b1
             elif b2 < 0 or d_hat[i] < d_hat[b2]:
                 b2 = i
-        for i in plist:
+        for rank in range(n_p):
+            i = rank if everyone else plist[rank]
             j = b2 if i == b1 else b1
             heard_d[i] = d_hat[j]
             heard_pos[i, 0], heard_pos[i, 1] = pos[j, 0], pos[j, 1]
@@ -84,7 +90,7 @@ def _bs_run(pos, d_hat, present, asking, k, u_pick, u_chan, lossy, keep, heard_d
     chosen = np.empty(k, dtype=np.int64)
     inquiries = 0
     for rank in range(n_p):
-        i = plist[rank]
+        i = rank if everyone else plist[rank]
         if not asking[i]:
             continue
         inquiries += k
@@ -94,9 +100,12 @@ def _bs_run(pos, d_hat, present, asking, k, u_pick, u_chan, lossy, keep, heard_d
             chosen[s] = m
             if lossy and not u_chan[i, s] < keep:
                 continue
-            j = plist[m + 1 if m >= rank else m]
-            if d_hat[j] < best:
-                best, src = d_hat[j], j
+            q = m + 1 if m >= rank else m  # the m-th other present agent
+            j = q if everyone else plist[q]
+            dj = d_hat[j]
+            better = dj < best
+            best = dj if better else best
+            src = j if better else src
         if not full:
             for s in range(k):
                 mark[chosen[s]] = False

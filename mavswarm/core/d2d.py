@@ -88,8 +88,18 @@ def _d2d_exchange_parallel(pos, d_hat, order, present, radius, loss, edge_loss, 
 @njit(cache=True)
 def _tree_run(pos, d_hat, order, present, radius, loss, edge_loss, lossy, key, t, heard_d,
               heard_pos):
-    """One run of the tree search; fills heard_d/heard_pos, returns the inquiries made."""
+    """One run of the tree search; fills heard_d/heard_pos, returns the inquiries made.
+    order: the agents in reading order (stable argsort of d_hat); not read for a lossless
+    swarm of at most BRUTE_MAX_AGENTS (that pair loop needs no sort)."""
     N = d_hat.size
+    if not lossy and N <= BRUTE_MAX_AGENTS:
+        ag = np.empty(N, dtype=np.int64)
+        m = 0
+        for i in range(N):
+            if present[i] and np.isfinite(pos[i, 0]) and np.isfinite(pos[i, 1]):
+                ag[m] = i
+                m += 1
+        return _brute_min_run(pos, d_hat, ag[:m], radius, heard_d, heard_pos) if m >= 2 else 0
     perm0 = np.empty(N, dtype=np.int64)
     m = 0
     for i in order:  # the present agents, ascending in reading
@@ -226,6 +236,41 @@ def _tree_run(pos, d_hat, order, present, radius, loss, edge_loss, lossy, key, t
                 me, j = perm[depth, q], src[q - qa]
                 heard_d[me] = best[q - qa]
                 heard_pos[me, 0], heard_pos[me, 1] = pos[j, 0], pos[j, 1]
+    return inquiries
+
+
+@njit(cache=True)
+def _brute_min_run(pos, d_hat, agents, radius, heard_d, heard_pos):
+    """`_search_run` for small lossless swarms, no sort: every unordered pair once; each
+    agent keeps the lowest reading within r (ties: the lowest index). `agents` ascending."""
+    m = agents.size
+    xs, ys, ds = np.empty(m), np.empty(m), np.empty(m)
+    for k in range(m):
+        j = agents[k]
+        xs[k], ys[k], ds[k] = pos[j, 0], pos[j, 1], d_hat[j]
+    r2 = radius * radius
+    inquiries = 0
+    best = np.full(m, -1, dtype=np.int64)
+    low = np.full(m, np.inf)
+    for q in range(m):  # candidates reach q in ascending index: strict < keeps the lowest
+        x, y = xs[q], ys[q]
+        bq, lq, dq = best[q], low[q], ds[q]
+        for k in range(q + 1, m):
+            dx, dy = xs[k] - x, ys[k] - y
+            if dx * dx + dy * dy <= r2:
+                inquiries += 2
+                dk = ds[k]
+                if dk < lq or bq < 0:
+                    bq, lq = k, dk
+                if dq < low[k] or best[k] < 0:
+                    best[k], low[k] = q, dq
+        best[q], low[q] = bq, lq
+    for q in range(m):
+        k = best[q]
+        if k >= 0:
+            me = agents[q]
+            heard_d[me] = ds[k]
+            heard_pos[me, 0], heard_pos[me, 1] = xs[k], ys[k]
     return inquiries
 
 

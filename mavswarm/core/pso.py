@@ -182,13 +182,17 @@ def _update_run(pos, d_hat, vel, best_d, best_pos, nbest_d, nbest_pos, rep_d, re
         o_rep_pos[i, 0] = px if f else rx
         o_rep_pos[i, 1] = py if f else ry
         bd, bx, by = best_d[i], best_pos[i, 0], best_pos[i, 1]
-        own = f and d < bd
-        bd, bx, by = (d, px, py) if own else (bd, bx, by)
+        own = f & (d < bd)  # selects, not branches: these are coin flips once converged
+        bd = d if own else bd
+        bx = px if own else bx
+        by = py if own else by
         o_best_d[i], o_best_pos[i, 0], o_best_pos[i, 1] = bd, bx, by
         gd, gx, gy = nbest_d[i], nbest_pos[i, 0], nbest_pos[i, 1]
         hd = heard_d[i]
-        if hd < gd:
-            gd, gx, gy = hd, heard_pos[i, 0], heard_pos[i, 1]
+        heard = hd < gd
+        gd = hd if heard else gd
+        gx = heard_pos[i, 0] if heard else gx
+        gy = heard_pos[i, 1] if heard else gy
         o_nbest_d[i], o_nbest_pos[i, 0], o_nbest_pos[i, 1] = gd, gx, gy
         # eq. (1), |v| <= v_max by rescaling, eq. (2); agents that do not move hold
         vx0, vy0 = vel[i, 0], vel[i, 1]
