@@ -28,7 +28,8 @@ def sweep_file(name: str) -> Path:
 
 def run_experiment(name: str, out: Path | None, runs: int | None = None,
                    seed: int | None = None, *, scheduler: str | None = None,
-                   workers: int | None = None, progress: bool = True) -> object:
+                   workers: int | None = None, progress: bool = True,
+                   cluster: str = "auto") -> object:
     """Run (or resume) experiment `name` into folder `out`; return the SweepResult."""
     from mavswarm.sweeps.engine import sweep
     from mavswarm.sweeps.spec import SweepError, parse_sweep
@@ -45,7 +46,8 @@ def run_experiment(name: str, out: Path | None, runs: int | None = None,
         from mavswarm.report import default_out
 
         out = default_out(name)
-    return sweep(sw, out, scheduler=scheduler, workers=workers, progress=progress)
+    return sweep(sw, out, scheduler=scheduler, workers=workers, progress=progress,
+                 cluster=cluster)
 
 
 def run_experiment_command(args: argparse.Namespace) -> int:
@@ -55,7 +57,8 @@ def run_experiment_command(args: argparse.Namespace) -> int:
 
     return report_run(lambda: run_experiment(args.name, args.out, args.runs, args.seed,
                                        scheduler=args.scheduler, workers=args.workers,
-                                       progress=not args.quiet), SweepInterrupted)
+                                       progress=not args.quiet, cluster=args.cluster),
+                      SweepInterrupted)
 
 
 def _kind(data: SweepData, cell: int) -> str:

@@ -112,9 +112,7 @@ def simulate(
     last_round = np.full(runs, T, dtype=np.int64)
     if traj is not None:
         traj[0] = pos[:keep]
-    compiled = not per_round and on_positions is None and \
-        fused.supports(mission.scheme.kind, mission.scheme.budget_per_round) and \
-        type(make_scheme(mission.scheme)) is _BUILT_IN.get(mission.scheme.kind)
+    compiled = not per_round and on_positions is None and compiled_rounds(mission)
     if compiled:
         pos = _fused_rounds(mission, rng, pos, d_hat, state, curves, tx, spent, active,
                             stopped, last_round, traj, on_round)
@@ -142,6 +140,13 @@ def simulate(
     tx_reach = np.where(reach >= 0, cum[np.maximum(reach, 0), np.arange(runs)], -1)
     return SimResult(seed, ids, curves["mean_m"], curves["median_m"], curves["within"], tx,
                      reach, tx_reach, pos, stopped, traj, last_round)
+
+
+def compiled_rounds(mission: Mission) -> bool:
+    """True if `simulate` runs this mission's rounds in the compiled loop (`core.fused`,
+    which releases the GIL): a built-in scheme without a per-round budget."""
+    return fused.supports(mission.scheme.kind, mission.scheme.budget_per_round) and \
+        type(make_scheme(mission.scheme)) is _BUILT_IN.get(mission.scheme.kind)
 
 
 def _fused_rounds(mission: Mission, rng: BatchRng, pos: np.ndarray, d_hat: np.ndarray,

@@ -58,7 +58,7 @@ def run_rounds(kind: int, t0: int, rounds: int, T: int, world: tuple, state: tup
            traj)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # sweeps run units on worker threads
 def _rounds_serial(
         kind, t0, B, T, sx, sy, sigma, arrival, pos, d_hat, vel, best_d, best_pos, nbest_d,
         nbest_pos, rep_d, rep_pos, pso_keys, pso_c0, sensor_keys, sensor_c0, scheme_keys,
@@ -76,7 +76,7 @@ def _rounds_serial(
                    mean_c, median_c, within_c, tx_c, traj)
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _rounds_parallel(
         kind, t0, B, T, sx, sy, sigma, arrival, pos, d_hat, vel, best_d, best_pos, nbest_d,
         nbest_pos, rep_d, rep_pos, pso_keys, pso_c0, sensor_keys, sensor_c0, scheme_keys,

@@ -8,6 +8,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+MODES = ("auto", "inline", "threads", "processes")  # = mavswarm.sweeps.units.MODES
 _ADDRESS = re.compile(r"^(tcp|tls|inproc|ucx)://[^\s/]+(:\d{1,5})?/?$")
 
 
@@ -25,8 +26,12 @@ def add_dask_arguments(p: argparse.ArgumentParser, count: Callable[[str], int]) 
                    help="run on an existing Dask cluster (tcp://HOST:PORT); default: a "
                         "LocalCluster with one worker process per core")
     p.add_argument("--workers", type=count, metavar="N",
-                   help="LocalCluster worker processes (default: one per core); with "
-                        "--scheduler, wait until N workers are connected")
+                   help="LocalCluster worker threads or processes (default: one per core); "
+                        "with --scheduler, wait until N workers are connected")
+    p.add_argument("--cluster", choices=MODES, default="auto",
+                   help="without --scheduler: auto (default: the cost model picks), inline "
+                        "(this process), threads (one in-process worker, a thread per core) "
+                        "or processes (a worker process per core)")
 
 
 def add_sweep_parser(sub: argparse._SubParsersAction, count: Callable[[str], int]) -> None:
@@ -50,7 +55,8 @@ def run_sweep_command(args: argparse.Namespace) -> int:
 
     sw = load_sweep(args.sweep, runs=args.runs)  # validates every cell before anything runs
     return report_run(lambda: sweep(sw, args.out, scheduler=args.scheduler, workers=args.workers,
-                              progress=not args.quiet, plots=not args.no_plots), SweepInterrupted)
+                              progress=not args.quiet, plots=not args.no_plots,
+                              cluster=args.cluster), SweepInterrupted)
 
 
 def report_run(call: Callable[[], object], interrupted: type[Exception]) -> int:

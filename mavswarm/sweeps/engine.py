@@ -1,16 +1,18 @@
 """Run a sweep on dask.distributed: units stream back with `as_completed` and go to disk at once.
 
-Without a client or scheduler address a `LocalCluster` with one single-threaded worker process
-per core is started (and closed afterwards). SIGINT / SIGTERM stop scheduling: in-flight units
-are cancelled, every finished unit stays on disk, and `SweepInterrupted` carries the exit code
-(130 / 143).
+Without a client or scheduler address a `LocalCluster` is started (and closed afterwards) as
+the cost model plans it (`units.plan_cluster`): one worker with a thread per core when every
+cell runs the compiled loop (it releases the GIL; in-process, no sockets), else one
+single-threaded worker process per core; a sweep shorter than a thread cluster's start-up
+runs in this process. SIGINT / SIGTERM stop scheduling: in-flight units are cancelled (a
+unit already running on a thread finishes first), every finished unit stays on disk, and
+`SweepInterrupted` carries the exit code (130 / 143).
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
-import os
 import shutil
 import signal
 import time
@@ -25,8 +27,15 @@ from tqdm import tqdm
 from mavswarm.mission import MissionError
 from mavswarm.sweeps.spec import Sweep, SweepError, load_sweep, parse_sweep
 from mavswarm.sweeps.store import Folder
-from mavswarm.sweeps.tables import collect, write_cells, write_curves, write_runs
-from mavswarm.sweeps.units import Unit, compute_unit, plan_units, runs_per_unit, write_unit
+from mavswarm.sweeps.units import (
+    ClusterPlan,
+    Unit,
+    compute_unit,
+    plan_cluster,
+    plan_units,
+    runs_per_unit,
+    write_unit,
+)
 
 _SIGNALS = {signal.SIGINT: 130, signal.SIGTERM: 143}
 
@@ -51,6 +60,7 @@ class SweepResult:
     reused_runs: int
     units: int
     wall_s: float
+    cluster: str = "none"  # where units ran: inline, threads, processes, external or none
 
 
 def sweep(
@@ -64,13 +74,16 @@ def sweep(
     progress: bool = True,
     plots: bool = True,
     on_unit: Callable[[Unit], None] | None = None,
+    cluster: str = "auto",
 ) -> SweepResult:
     """Run (or resume) a sweep into folder `out` and write its tables and plots.
 
     spec: a sweep file path, a parsed `Sweep`, or the mapping a sweep file holds.
     client: a `dask.distributed.Client` to run on (left open); else `scheduler` (an address,
-    e.g. tcp://127.0.0.1:8786) is connected to, else a LocalCluster of `workers` processes
-    (default: one per core) is started. runs overrides the sweep's runs per cell.
+    e.g. tcp://127.0.0.1:8786) is connected to, else a LocalCluster of `workers` threads or
+    processes (default: one per core) is started, or the units run inline, as `cluster`
+    says (auto: the cost model decides; inline, threads or processes force it). runs
+    overrides the sweep's runs per cell.
     """
     sw = _as_sweep(spec, runs)
     check_memory(sw)
@@ -87,22 +100,37 @@ def sweep(
         done = {c.index: set() for c in sw.cells}
         for u in units:
             done[u["cell"]].update(int(r) for r in u["run"])
+        left = [(c.mission, sw.runs - sum(1 for r in done[c.index] if r < sw.runs))
+                for c in sw.cells]
+        if client is not None or scheduler is not None:  # units sized for processes
+            plan = plan_cluster(left, workers, "processes")
+            plan = ClusterPlan("external", plan.workers, plan.unit_seconds, plan.seconds)
+        else:
+            plan = plan_cluster(left, workers, cluster)
         todo = [u for c in sw.cells
-                for u in plan_units(c.index, sw.unit_runs or runs_per_unit(c.mission), sw.runs,
+                for u in plan_units(c.index, sw.unit_runs or
+                                    runs_per_unit(c.mission, plan.unit_seconds), sw.runs,
                                     done[c.index])]
         total = len(sw.cells) * sw.runs
         need = sum(u.count for u in todo)
         if progress:
             verb = "resuming" if resuming else "sweep"
+            where = "" if not todo else f" ({_where(plan)}, ~{plan.seconds:.0f} s CPU)"
             print(f"{verb} {sw.name}: {len(sw.cells)} cells x {sw.runs} runs; {need} runs in "
-                  f"{len(todo)} units to compute, {total - need} on disk -> {folder.out}",
-                  flush=True)
+                  f"{len(todo)} units to compute{where}, {total - need} on disk -> "
+                  f"{folder.out}", flush=True)
         if todo:
             stop: list[int] = []
             try:
-                with _signals(stop), _client(client, scheduler, workers) as cl:
-                    units += _run(cl, sw, folder, todo, total - need, total, progress,
-                                  on_unit, stop)
+                with _signals(stop):
+                    if plan.mode == "inline":
+                        units += _run_inline(sw, folder, todo, total - need, total, progress,
+                                             on_unit, stop)
+                    else:
+                        with _client(client, scheduler, workers, plan) as cl:
+                            units += _run(cl, sw, folder, todo, total - need, total,
+                                          progress, on_unit, stop,
+                                          None if plan.mode == "external" else 1)
             except SweepInterrupted:
                 folder.write_meta({"status": "interrupted"})
                 raise
@@ -111,6 +139,8 @@ def sweep(
                     folder.close()
                     shutil.rmtree(folder.out, ignore_errors=True)
                 raise
+        from mavswarm.sweeps.tables import collect, write_cells, write_curves, write_runs
+
         runs_ = collect(sw, units)
         write_runs(folder.out, sw, runs_)
         rows = write_cells(folder.out, sw, runs_)
@@ -118,7 +148,7 @@ def sweep(
         wall = time.perf_counter() - t0
         folder.write_meta({"status": "complete", "timing": {
             "wall_s": round(wall, 3), "computed_runs": need, "reused_runs": total - need,
-            "units_computed": len(todo)}})
+            "units_computed": len(todo), "cluster": plan.mode if todo else "none"}})
         if plots:
             from mavswarm.sweeps.plots import plot_sweep
 
@@ -129,7 +159,14 @@ def sweep(
 
     header = cell_header(sw)
     cells = [dict(zip(header, r, strict=True)) for r in rows]
-    return SweepResult(folder.out, sw, cells, need, total - need, len(todo), wall)
+    return SweepResult(folder.out, sw, cells, need, total - need, len(todo), wall,
+                       plan.mode if todo else "none")
+
+
+def _where(plan: ClusterPlan) -> str:
+    if plan.mode in ("inline", "external"):
+        return {"inline": "in this process", "external": "on the given cluster"}[plan.mode]
+    return f"{plan.workers} worker {plan.mode}"
 
 
 def check_memory(sw: Sweep) -> None:
@@ -163,7 +200,8 @@ def _as_sweep(spec: str | Path | Sweep | dict, runs: int | None) -> Sweep:
 
 
 @contextlib.contextmanager
-def _client(client: Any, scheduler: str | None, workers: int | None) -> Iterator[Any]:
+def _client(client: Any, scheduler: str | None, workers: int | None,
+            plan: ClusterPlan) -> Iterator[Any]:
     from distributed import Client, LocalCluster
 
     if client is not None:
@@ -181,19 +219,49 @@ def _client(client: Any, scheduler: str | None, workers: int | None) -> Iterator
         finally:
             cl.close()
         return
-    n = workers or len(os.sched_getaffinity(0))
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=":0", scheduler_kwargs={"dashboard": False},
-                      preload=["mavswarm.sweeps.worker_setup"],
-                      # CRITICAL: a worker's heartbeat racing the scheduler's shutdown logs an
-                      # ERROR traceback; task errors still reach the client through futures
-                      silence_logs=logging.CRITICAL) as cluster, \
-            Client(cluster) as cl:
+    common: dict[str, Any] = {
+        "dashboard_address": ":0", "scheduler_kwargs": {"dashboard": False},
+        # CRITICAL: a worker's heartbeat racing the scheduler's shutdown logs an ERROR
+        # traceback; task errors still reach the client through futures
+        "silence_logs": logging.CRITICAL}
+    if plan.mode == "threads":  # in-process (inproc transport): no sockets, no imports
+        kw = {"n_workers": 1, "threads_per_worker": plan.workers, "processes": False}
+    else:
+        kw = {"n_workers": plan.workers, "threads_per_worker": 1, "processes": True,
+              "host": "127.0.0.1", "preload": ["mavswarm.sweeps.worker_setup"]}
+    with LocalCluster(**kw, **common) as cluster, Client(cluster) as cl:
         yield cl
 
 
+def _run_inline(sw: Sweep, folder: Folder, todo: list[Unit], done: int, total: int,
+                progress: bool, on_unit: Callable[[Unit], None] | None,
+                stop: list[int]) -> list[dict]:
+    """Compute the units one after another in this process (a sweep shorter than a
+    cluster's start-up), writing each as it completes; a signal stops between units."""
+    missions = {c.index: c.mission for c in sw.cells}
+    results: list[dict] = []
+    with tqdm(total=total, initial=done, unit="run", disable=not progress, desc=sw.name,
+              smoothing=0.05) as bar:
+        for u in todo:
+            if stop:
+                raise SweepInterrupted(stop[0], done, total)
+            m = missions[u.cell]
+            data = compute_unit(m, m.seed, u.start, u.count)
+            write_unit(folder.units_dir, u, folder.fingerprint, data)
+            data["cell"] = u.cell
+            results.append(data)
+            done += u.count
+            bar.update(u.count)
+            if on_unit is not None:
+                on_unit(u)
+    if stop:
+        raise SweepInterrupted(stop[0], done, total)
+    return results
+
+
 def _run(cl: Any, sw: Sweep, folder: Folder, todo: list[Unit], done: int, total: int,
-         progress: bool, on_unit: Callable[[Unit], None] | None, stop: list[int]) -> list[dict]:
+         progress: bool, on_unit: Callable[[Unit], None] | None, stop: list[int],
+         kernel_threads: int | None) -> list[dict]:
     """Submit units (a bounded window in flight), write each as it completes."""
     from distributed import as_completed
 
@@ -208,7 +276,7 @@ def _run(cl: Any, sw: Sweep, folder: Folder, todo: list[Unit], done: int, total:
         if u is None:
             return False
         m = missions[u.cell]
-        f = cl.submit(compute_unit, m, m.seed, u.start, u.count, pure=False,
+        f = cl.submit(compute_unit, m, m.seed, u.start, u.count, kernel_threads, pure=False,
                       key=f"mavswarm-unit-{u.name}-{token}")
         pending[f] = u
         ac.add(f)

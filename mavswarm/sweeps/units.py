@@ -1,13 +1,16 @@
 """Work units: (cell, a contiguous chunk of run indices), computed on a Dask worker.
 
 A unit's results depend only on (mission, seed, run indices), so any chunking gives the same
-per-run rows. Chunks are sized by a cost model to take a few seconds on one core, so a
-10,000-agent cell and a 20-agent cell both load-balance.
+per-run rows. Chunks are sized by a cost model, and the same model picks where the units run
+(`plan_cluster`): in this process when the whole sweep is shorter than starting a cluster,
+on worker threads when every cell runs the compiled loop (it releases the GIL), else on
+worker processes.
 """
 
 from __future__ import annotations
 
 import bisect
+import math
 import os
 import tempfile
 from dataclasses import dataclass
@@ -16,18 +19,33 @@ from pathlib import Path
 import numpy as np
 
 from mavswarm.mission import Mission
-from mavswarm.montecarlo import simulate
+from mavswarm.montecarlo import compiled_rounds, simulate
 
-UNIT_SECONDS = 4.0
+UNIT_SECONDS = 4.0  # a unit on a worker process: its pickling and scheduling stay < 1%
+THREAD_UNIT_SECONDS = 0.5  # on worker threads a unit costs ~1 ms: small units balance better
+MIN_UNIT_SECONDS = 0.05
+UNITS_PER_WORKER = 6  # at least this many units per worker (the tail waits for one unit)
 MAX_UNIT_RUNS = 1000
-# Cost model, seconds on one core of the development machine (numpy engine): a fixed cost
-# per round of a batch (higher for d2d's radius search), plus a cost per (run, agent, round),
-# larger where the scheme's exchange scales with the swarm (d2d, bs with k = all others).
+# Cost model: CPU seconds on one core of the development machine (2 GHz Xeon, 2026-12, the
+# compiled engine; `python bench/bench_experiment.py` prints it against the measured time per
+# cell). Compiled loop (`montecarlo.compiled_rounds`): per agent-round, plus per BS inquiry,
+# plus D2D's neighbour search (pairs below BRUTE_MAX_AGENTS agents, then a k-d tree).
+_FUSED_AGENT_ROUND_S = 0.10e-6
+_LOSSY_AGENT_ROUND_S = 0.02e-6
+_BS_INQUIRY_S = 0.012e-6
+_D2D_PAIR_S = 4.0e-9  # per other agent, small swarms
+_D2D_LOSSY_S = 0.15e-6  # small lossy swarms sort the readings
+_D2D_TREE_S = 0.05e-6  # x sqrt(agents), large swarms (denser neighbourhoods as they cluster)
+_FUSED_UNIT_S = 5e-3  # per unit: initial positions, keys, result arrays
+# Per-round path (a per-round budget, plug-in schemes): Python per round, then per agent-round.
 _ROUND_S = 1.5e-3
-_D2D_ROUND_S = 3.0e-3
-_AGENT_ROUND_S = 1.0e-6
-_PAIR_ROUND_S = 0.08e-6
+_AGENT_ROUND_S = 0.6e-6
+_PAIR_ROUND_S = 0.08e-6  # d2d / bs with k = all others, per other agent
 _MAX_FIXED_SHARE = 0.1  # a unit is at least this vectorised: fixed cost <= 10% of it
+_BRUTE_MAX_AGENTS = 128  # mavswarm.core.d2d.BRUTE_MAX_AGENTS (not imported: a worker import)
+# Starting a LocalCluster and its first task, seconds: threads (in-process) / processes.
+THREAD_CLUSTER_S = 0.25
+PROCESS_CLUSTER_S = 4.0
 
 SCALARS = ("rounds_to_target", "tx_to_target", "final_mean_distance_m",
            "final_fraction_within", "total_tx", "budget_stopped")
@@ -49,22 +67,76 @@ class Unit:
 
 
 def run_seconds(m: Mission) -> float:
-    """Estimated seconds one run of `m` adds to a batch (cost model above)."""
-    n = m.agents.count
-    per_agent = _AGENT_ROUND_S
-    if m.scheme.kind == "d2d" or (m.scheme.kind == "bs" and m.scheme.k is None):
-        per_agent += _PAIR_ROUND_S * n
-    return m.rounds * n * per_agent
+    """Estimated CPU seconds one run of `m` adds to a unit (cost model above)."""
+    n, sch = m.agents.count, m.scheme
+    lossy = not sch.channel.lossless
+    if compiled_rounds(m):
+        per = _FUSED_AGENT_ROUND_S + (_LOSSY_AGENT_ROUND_S if lossy else 0.0)
+        if sch.kind == "bs":
+            k = n - 1 if sch.k is None else min(sch.k, n - 1)
+            per += 0.0 if k >= n - 1 and not lossy else _BS_INQUIRY_S * k  # all: no picks
+        elif sch.kind == "d2d":
+            per += _D2D_PAIR_S * n + (_D2D_LOSSY_S if lossy else 0.0) \
+                if n <= _BRUTE_MAX_AGENTS else _D2D_TREE_S * math.sqrt(n)
+        return m.rounds * n * per
+    per = _AGENT_ROUND_S
+    if sch.kind == "d2d" or (sch.kind == "bs" and sch.k is None):
+        per += _PAIR_ROUND_S * n
+    return m.rounds * n * per
+
+
+def fixed_seconds(m: Mission) -> float:
+    """Estimated CPU seconds a unit of `m` costs whatever its runs (per-round Python)."""
+    return _FUSED_UNIT_S if compiled_rounds(m) else _FUSED_UNIT_S + m.rounds * _ROUND_S
 
 
 def runs_per_unit(m: Mission, unit_seconds: float = UNIT_SECONDS) -> int:
-    """Runs per unit: about `unit_seconds` of work, and enough runs that the per-round fixed
-    cost of a batch stays under 10% of the unit (so chunking costs little vectorisation)."""
-    fixed = m.rounds * (_D2D_ROUND_S if m.scheme.kind == "d2d" else _ROUND_S)
+    """Runs per unit: about `unit_seconds` of work, and enough runs that the fixed cost of a
+    unit stays under 10% of it (so chunking costs little vectorisation)."""
+    fixed = fixed_seconds(m)
     per_run = run_seconds(m)
     by_time = (unit_seconds - fixed) / per_run
     by_share = fixed * (1 - _MAX_FIXED_SHARE) / _MAX_FIXED_SHARE / per_run
     return int(max(1, min(MAX_UNIT_RUNS, max(by_time, by_share))))
+
+
+@dataclass(frozen=True)
+class ClusterPlan:
+    """Where a sweep's units run: `mode` inline | threads | processes, on `workers` workers
+    (threads or processes), each unit of about `unit_seconds` (estimated `seconds` in all)."""
+
+    mode: str
+    workers: int
+    unit_seconds: float
+    seconds: float
+
+
+MODES = ("auto", "inline", "threads", "processes")
+
+
+def plan_cluster(missions: list[tuple[Mission, int]], workers: int | None = None,
+                 mode: str = "auto") -> ClusterPlan:
+    """Choose where to run (mission, runs to compute) pairs: inline when the estimate is below
+    a thread cluster's start-up, threads when every mission runs the compiled loop (GIL
+    released), else processes; `mode` other than auto forces it. Units are sized so each
+    worker gets several (a short sweep) up to UNIT_SECONDS (processes) or
+    THREAD_UNIT_SECONDS (threads)."""
+    if mode not in MODES:
+        raise ValueError(f"cluster mode must be one of {MODES}, got {mode!r}")
+    n = max(1, workers or len(os.sched_getaffinity(0)))
+    total = sum(runs * run_seconds(m) + fixed_seconds(m) for m, runs in missions if runs)
+    if mode == "auto":
+        if total < THREAD_CLUSTER_S:
+            mode = "inline"
+        elif all(compiled_rounds(m) for m, runs in missions if runs):
+            mode = "threads"
+        else:
+            mode = "processes"
+    if mode == "inline":
+        return ClusterPlan(mode, 1, UNIT_SECONDS, total)
+    cap = THREAD_UNIT_SECONDS if mode == "threads" else UNIT_SECONDS
+    unit = max(MIN_UNIT_SECONDS, min(cap, total / (n * UNITS_PER_WORKER)))
+    return ClusterPlan(mode, n, unit, total)
 
 
 def plan_units(cell: int, chunk: int, runs: int, done: set[int]) -> list[Unit]:
@@ -85,8 +157,16 @@ def plan_units(cell: int, chunk: int, runs: int, done: set[int]) -> list[Unit]:
     return out
 
 
-def compute_unit(mission: Mission, seed: int, start: int, count: int) -> dict[str, np.ndarray]:
-    """Simulate runs start..start+count-1; per-run figures (R,) and curves (T+1, R)."""
+def compute_unit(mission: Mission, seed: int, start: int, count: int,
+                 kernel_threads: int | None = None) -> dict[str, np.ndarray]:
+    """Simulate runs start..start+count-1; per-run figures (R,) and curves (T+1, R).
+
+    kernel_threads: numba threads of this (worker) thread's kernels (thread-local; 1 where
+    the cluster already has a worker per core), None to leave numba's setting."""
+    if kernel_threads is not None:
+        import numba
+
+        numba.set_num_threads(min(kernel_threads, numba.config.NUMBA_NUM_THREADS))
     res = simulate(mission, runs=count, seed=seed, run_offset=start)
     cum = res.cum_tx
     stopped = res.budget_stopped
