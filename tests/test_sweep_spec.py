@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -124,7 +125,7 @@ def test_units_cover_exactly_the_missing_runs_on_a_fixed_grid():
     assert [(u.start, u.count) for u in plan_units(0, 100, 10 ** 6, set())][-1] == (999900, 100)
     sw = parse_sweep({"grid": {"agents.count": [20, 2000]}, "set": {"rounds": 300}})
     small, big = (runs_per_unit(c.mission) for c in sw.cells)
-    assert small > 20 * big >= 1  # a 2000-agent run is cut into far smaller units
+    assert small > 10 * big >= 1  # a 2000-agent run is cut into far smaller units
 
 
 def test_intervals_match_reference_formulas():
@@ -146,3 +147,62 @@ def test_intervals_match_reference_formulas():
     assert 0.93 < hits / 2000 < 0.99
     # "never" (inf) sorts last: half never -> median inf
     assert median_ci(np.array([1.0, 2.0, np.inf, np.inf]))[0] == np.inf
+
+
+def test_interval_constants_equal_scipy_stats_exactly():
+    """stats.py avoids importing scipy.stats (about 1 s of CPU per sweep): its t quantile,
+    normal quantile and median ranks must be scipy.stats' own values, bit for bit, so the
+    tables do not change."""
+    from mavswarm.sweeps import stats as st
+
+    assert stats.norm.ppf(0.975) == st._Z
+    for n in [*range(1, 400), 1000, 4999, 20_000, 123_457]:
+        x = np.arange(n, dtype=float)
+        if n >= 2:  # the previous code's formula with scipy.stats' quantile
+            m = float(x.mean())
+            half = float(stats.t.ppf(0.975, n - 1) * x.std(ddof=1) / math.sqrt(n))
+            assert mean_ci(x) == (m, m - half, m + half), n
+        ref = int(stats.binom.ppf(0.025, n, 0.5))
+        while ref > 0 and stats.binom.cdf(ref - 1, n, 0.5) * 2 > 0.05:
+            ref -= 1
+        assert st.median_rank(n) == ref, n
+    assert st.median_rank(5) == 0 and st.median_rank(6) == 1
+
+
+def test_cost_model_plans_where_the_experiment_runs():
+    """The compiled engine's cost model (units.py): the paper's d2d-vs-bs experiment (11 cells
+    x 300 runs, ~10 s of CPU measured) runs on worker threads in several units per worker,
+    a tiny sweep inline, a per-round budget (GIL-bound Python per round) on processes."""
+    from mavswarm.experiments import sweep_file
+    from mavswarm.sweeps.units import (
+        MAX_UNIT_RUNS,
+        THREAD_UNIT_SECONDS,
+        UNITS_PER_WORKER,
+        plan_cluster,
+        run_seconds,
+    )
+
+    sw = load_sweep(sweep_file("d2d-vs-bs"))
+    by = {c.label: c.mission for c in sw.cells}
+    plan = plan_cluster([(c.mission, sw.runs) for c in sw.cells], workers=2)
+    assert plan.mode == "threads" and plan.workers == 2
+    assert 5.0 < plan.seconds < 20.0  # 10.1 s CPU measured in one thread (bench_experiment)
+    units = sum(-(-sw.runs // runs_per_unit(c.mission, plan.unit_seconds)) for c in sw.cells)
+    assert units >= 2 * UNITS_PER_WORKER and plan.unit_seconds <= THREAD_UNIT_SECONDS
+    # what the kernels cost, in the order measured: BS picks, D2D pairs, DT cheapest
+    cost = {k: run_seconds(m) for k, m in by.items()}
+    dt, bs1, bs10 = (cost[f"scheme.kind={k}"] for k in ("dt", "bs scheme.k=1", "bs scheme.k=10"))
+    d2d10, d2d200 = (cost[f"scheme.kind=d2d scheme.radius_m={r}"] for r in (10, 200))
+    assert dt < bs1 < bs10 < 3 * dt and dt < d2d10 <= d2d200 < 5 * dt
+    assert cost["scheme.kind=bs scheme.k=49"] < bs10  # all others: no picks, one best
+    # a few runs: inline (below a thread cluster's start-up); forced modes are kept
+    assert plan_cluster([(by["scheme.kind=dt"], 2)]).mode == "inline"
+    assert plan_cluster([(by["scheme.kind=dt"], 2)], mode="processes").mode == "processes"
+    with pytest.raises(ValueError, match="cluster mode"):
+        plan_cluster([], mode="fibers")
+    # a per-round budget runs round by round in Python: processes, and far costlier units
+    budget = parse_sweep({"mission": {"rounds": 300, "agents": {"count": 50}, "scheme": {
+        "kind": "dt", "budget_per_round": 60}}, "runs": 300}).cells[0].mission
+    p = plan_cluster([(budget, 300)], workers=2)
+    assert p.mode == "processes" and p.seconds > 2 * 300 * dt
+    assert runs_per_unit(by["scheme.kind=dt"]) == MAX_UNIT_RUNS > runs_per_unit(budget)

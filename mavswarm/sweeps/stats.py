@@ -6,10 +6,21 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import stats
+from scipy.special import ndtri, stdtrit
+
+try:  # the very ufuncs scipy.stats.binom calls, without importing scipy.stats (~1 s of CPU)
+    from scipy.special._ufuncs import _binom_cdf, _binom_ppf
+except ImportError:  # a scipy that moved them: the public (slower to import) route
+    from scipy.stats import binom as _binom
+
+    def _binom_cdf(k: float, n: int, p: float) -> float:
+        return float(_binom.cdf(k, n, p))
+
+    def _binom_ppf(q: float, n: int, p: float) -> float:
+        return float(_binom.ppf(q, n, p))
 
 LEVEL = 0.95
-_Z = float(stats.norm.ppf(0.5 + LEVEL / 2))
+_Z = float(ndtri(0.5 + LEVEL / 2))  # = scipy.stats.norm.ppf
 
 
 def mean_ci(x: np.ndarray) -> tuple[float, float, float]:
@@ -21,7 +32,7 @@ def mean_ci(x: np.ndarray) -> tuple[float, float, float]:
     m = float(x.mean())
     if n < 2:
         return (m, math.nan, math.nan)
-    half = float(stats.t.ppf(0.5 + LEVEL / 2, n - 1) * x.std(ddof=1) / math.sqrt(n))
+    half = float(stdtrit(n - 1, 0.5 + LEVEL / 2) * x.std(ddof=1) / math.sqrt(n))  # t.ppf
     return (m, m - half, m + half)
 
 
@@ -36,12 +47,19 @@ def median_ci(x: np.ndarray) -> tuple[float, float, float]:
     if n == 0:
         return (math.nan, math.nan, math.nan)
     med = float(np.median(x)) if np.isfinite(x).all() else _median_with_inf(x)
-    l = int(stats.binom.ppf((1 - LEVEL) / 2, n, 0.5))  # P(B <= l-1) <= 2.5%
-    while l > 0 and stats.binom.cdf(l - 1, n, 0.5) * 2 > 1 - LEVEL:
-        l -= 1
+    l = median_rank(n)
     if l < 1:
         return (med, float(x[0]), float(x[-1]))
     return (med, float(x[l - 1]), float(x[n - l]))
+
+
+def median_rank(n: int) -> int:
+    """Rank l of the median's interval for n values: the 2.5% quantile of B ~ Binomial(n,
+    1/2), lowered until 2 P(B <= l-1) <= 1 - LEVEL (0: no such interval, n < 6)."""
+    l = int(_binom_ppf((1 - LEVEL) / 2, n, 0.5))  # = scipy.stats.binom.ppf
+    while l > 0 and _binom_cdf(l - 1, n, 0.5) * 2 > 1 - LEVEL:
+        l -= 1
+    return l
 
 
 def _median_with_inf(x: np.ndarray) -> float:
