@@ -86,6 +86,9 @@ def _bs_run(pos, d_hat, present, asking, k, u_pick, u_chan, lossy, keep, heard_d
             heard_d[i] = d_hat[j]
             heard_pos[i, 0], heard_pos[i, 1] = pos[j, 0], pos[j, 1]
         return TX_PER_BS_INQUIRY * n_p * k
+    if everyone and not full and pool <= 64:  # the offline case: picks in a register
+        return _bs_bits_run(pos, d_hat, asking, k, u_pick, u_chan, lossy, keep, heard_d,
+                            heard_pos)
     mark = np.zeros(pool, dtype=np.bool_)
     chosen = np.empty(k, dtype=np.int64)
     inquiries = 0
@@ -109,6 +112,37 @@ def _bs_run(pos, d_hat, present, asking, k, u_pick, u_chan, lossy, keep, heard_d
         if not full:
             for s in range(k):
                 mark[chosen[s]] = False
+        if src >= 0:
+            heard_d[i] = best
+            heard_pos[i, 0], heard_pos[i, 1] = pos[src, 0], pos[src, 1]
+    return TX_PER_BS_INQUIRY * inquiries
+
+
+@njit(cache=True)
+def _bs_bits_run(pos, d_hat, asking, k, u_pick, u_chan, lossy, keep, heard_d, heard_pos):
+    """`_bs_run` when every agent is present and the k < N - 1 picks come from at most 64
+    others: Floyd's marks are the bits of one integer (same picks, no memory traffic)."""
+    N = d_hat.size
+    pool = N - 1
+    inquiries = 0
+    for i in range(N):
+        if not asking[i]:
+            continue
+        inquiries += k
+        best, src = np.inf, -1
+        taken = np.uint64(0)
+        for s in range(k):
+            j = pool - k + s  # Floyd's step s, as `sampling.floyd_pick`
+            t = min(int(u_pick[i, s] * (j + 1)), j)
+            m = j if (taken >> np.uint64(t)) & np.uint64(1) else t
+            taken |= np.uint64(1) << np.uint64(m)
+            if lossy and not u_chan[i, s] < keep:
+                continue
+            q = m + 1 if m >= i else m  # the m-th other agent
+            dq = d_hat[q]
+            better = dq < best
+            best = dq if better else best
+            src = q if better else src
         if src >= 0:
             heard_d[i] = best
             heard_pos[i, 0], heard_pos[i, 1] = pos[src, 0], pos[src, 1]
