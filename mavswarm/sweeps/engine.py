@@ -18,7 +18,7 @@ import signal
 import time
 import uuid
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -61,6 +61,7 @@ class SweepResult:
     units: int
     wall_s: float
     cluster: str = "none"  # where units ran: inline, threads, processes, external or none
+    timing: dict[str, Any] = field(default_factory=dict)  # seconds per phase (sweep.json)
 
 
 def sweep(
@@ -119,6 +120,7 @@ def sweep(
             print(f"{verb} {sw.name}: {len(sw.cells)} cells x {sw.runs} runs; {need} runs in "
                   f"{len(todo)} units to compute{where}, {total - need} on disk -> "
                   f"{folder.out}", flush=True)
+        t1 = time.perf_counter()
         if todo:
             stop: list[int] = []
             try:
@@ -139,20 +141,26 @@ def sweep(
                     folder.close()
                     shutil.rmtree(folder.out, ignore_errors=True)
                 raise
+        t2 = time.perf_counter()
         from mavswarm.sweeps.tables import collect, write_cells, write_curves, write_runs
 
         runs_ = collect(sw, units)
         write_runs(folder.out, sw, runs_)
         rows = write_cells(folder.out, sw, runs_)
         write_curves(folder.out, sw, runs_)
-        wall = time.perf_counter() - t0
-        folder.write_meta({"status": "complete", "timing": {
-            "wall_s": round(wall, 3), "computed_runs": need, "reused_runs": total - need,
-            "units_computed": len(todo), "cluster": plan.mode if todo else "none"}})
+        t3 = time.perf_counter()
+        wall = t3 - t0
+        timing = {"wall_s": round(wall, 3), "computed_runs": need, "reused_runs": total - need,
+                  "units_computed": len(todo), "cluster": plan.mode if todo else "none",
+                  "setup_s": round(t1 - t0, 3), "compute_s": round(t2 - t1, 3),
+                  "tables_s": round(t3 - t2, 3)}
+        folder.write_meta({"status": "complete", "timing": timing})
         if plots:
             from mavswarm.sweeps.plots import plot_sweep
 
             plot_sweep(folder.out)
+            timing["plots_s"] = round(time.perf_counter() - t3, 3)
+            folder.write_meta({"status": "complete", "timing": timing})
     finally:
         folder.close()
     from mavswarm.sweeps.tables import cell_header
@@ -160,7 +168,7 @@ def sweep(
     header = cell_header(sw)
     cells = [dict(zip(header, r, strict=True)) for r in rows]
     return SweepResult(folder.out, sw, cells, need, total - need, len(todo), wall,
-                       plan.mode if todo else "none")
+                       plan.mode if todo else "none", timing)
 
 
 def _where(plan: ClusterPlan) -> str:

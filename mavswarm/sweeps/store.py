@@ -115,10 +115,15 @@ class Folder:
 
 
 def _versions() -> dict[str, str]:
-    import dask
-    import distributed
-    import scipy
+    """Versions of what the results depend on (from package metadata: a sweep that runs
+    inline does not import Dask)."""
+    from importlib.metadata import PackageNotFoundError, version
 
-    return {"python": sys.version.split()[0], "platform": platform.platform(),
-            "numpy": np.__version__, "scipy": scipy.__version__, "dask": dask.__version__,
-            "distributed": distributed.__version__}
+    out = {"python": sys.version.split()[0], "platform": platform.platform(),
+           "numpy": np.__version__}
+    for name in ("numba", "scipy", "dask", "distributed"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "absent"
+    return out

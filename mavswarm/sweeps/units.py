@@ -32,7 +32,7 @@ MAX_UNIT_RUNS = 1000
 # plus D2D's neighbour search (pairs below BRUTE_MAX_AGENTS agents, then a k-d tree).
 _FUSED_AGENT_ROUND_S = 0.10e-6
 _LOSSY_AGENT_ROUND_S = 0.02e-6
-_BS_INQUIRY_S = 0.012e-6
+_BS_INQUIRY_S = 0.025e-6
 _D2D_PAIR_S = 4.0e-9  # per other agent, small swarms
 _D2D_LOSSY_S = 0.15e-6  # small lossy swarms sort the readings
 _D2D_TREE_S = 0.05e-6  # x sqrt(agents), large swarms (denser neighbourhoods as they cluster)
