@@ -132,7 +132,8 @@ def sweep(
                         with _client(client, scheduler, workers, plan) as cl:
                             units += _run(cl, sw, folder, todo, total - need, total,
                                           progress, on_unit, stop,
-                                          None if plan.mode == "external" else 1)
+                                          None if plan.mode == "external" else 1,
+                                          _preload if plots else None)
             except SweepInterrupted:
                 folder.write_meta({"status": "interrupted"})
                 raise
@@ -267,10 +268,20 @@ def _run_inline(sw: Sweep, folder: Folder, todo: list[Unit], done: int, total: i
     return results
 
 
+def _preload() -> None:
+    """Import what the tables and plots need while the first units run (the workers then
+    load their kernels from the JIT cache one at a time: a core is free)."""
+    from mavswarm.plots.style import pyplot
+    from mavswarm.sweeps import plots, tables  # noqa: F401
+
+    pyplot()
+
+
 def _run(cl: Any, sw: Sweep, folder: Folder, todo: list[Unit], done: int, total: int,
          progress: bool, on_unit: Callable[[Unit], None] | None, stop: list[int],
-         kernel_threads: int | None) -> list[dict]:
-    """Submit units (a bounded window in flight), write each as it completes."""
+         kernel_threads: int | None, started: Callable[[], None] | None = None) -> list[dict]:
+    """Submit units (a bounded window in flight), write each as it completes; `started` is
+    called once the first window is submitted."""
     from distributed import as_completed
 
     token = uuid.uuid4().hex[:8]
@@ -314,6 +325,8 @@ def _run(cl: Any, sw: Sweep, folder: Folder, todo: list[Unit], done: int, total:
         w = window()
         while len(pending) < w and submit():
             pass
+        if started is not None:
+            started()
         while pending and not stop:
             try:
                 with _wakeable(stop):
