@@ -6,6 +6,7 @@ different sweep in the same folder is refused."""
 from __future__ import annotations
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -106,16 +107,22 @@ def test_same_rows_on_one_worker_local_cluster_and_external_cluster(small_file, 
                                                                     dask_cluster):
     one = sweep(small_file, tmp_path / "one", workers=1, progress=False, plots=False)
     assert one.computed_runs == 12 * 6 and one.units == 12 * 3
+    assert one.cluster == "inline"  # the cost model: shorter than starting a cluster
     local = _cli("sweep", str(small_file), "--out", str(tmp_path / "local"), "--quiet",
-                 "--no-plots")
+                 "--no-plots", "--cluster", "processes")
     ext = _cli("sweep", str(small_file), "--out", str(tmp_path / "ext"), "--quiet", "--no-plots",
                "--scheduler", dask_cluster.address, "--workers", "2")
+    threads = sweep(small_file, tmp_path / "threads", progress=False, plots=False,
+                    cluster="threads")
+    assert threads.cluster == "threads" and threads.units == 12 * 3
     for p in (local, ext):
         rc, _, err = _finish(p)
         assert rc == 0, err
     ref = _tables(tmp_path / "one")
-    assert _tables(tmp_path / "local") == ref
-    assert _tables(tmp_path / "ext") == ref
+    for name in ("local", "ext", "threads"):
+        assert _tables(tmp_path / name) == ref, name
+    meta = json.loads((tmp_path / "local" / "sweep.json").read_text())
+    assert meta["timing"]["cluster"] == "processes"
     # and the rows are the engine's own figures for (mission, seed, run index)
     sw = load_sweep(small_file)
     rows = _rows(tmp_path / "ext")
