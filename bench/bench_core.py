@@ -189,6 +189,9 @@ def _line(case, agents, runs, rounds, base_runs, new, old, target) -> str:
     if old:
         line += (f" | today's engine ({base_runs} runs) {old['rate']:.3e}, peak RSS "
                  f"{old['peak_rss_mib']:.0f} MiB | ratio {new['rate'] / old['rate']:.1f}x")
+        # per CPU-second too: on a shared box the wall ratio swings with the CPU each one got
+        cpu_ratio = (old["cpu_s"] / base_runs) / (new["cpu_s"] / runs)
+        line += f" (per CPU-second {cpu_ratio:.1f}x)"
     return line + goal
 
 
