@@ -238,7 +238,12 @@ def _client(client: Any, scheduler: str | None, workers: int | None,
     else:
         kw = {"n_workers": plan.workers, "threads_per_worker": 1, "processes": True,
               "host": "127.0.0.1", "preload": ["mavswarm.sweeps.worker_setup"]}
-    with LocalCluster(**kw, **common) as cluster, Client(cluster) as cl:
+    import dask
+
+    # no dashboard here, so no use for the workers' stack sampler (every 10 ms, ~1 s of CPU
+    # in a 10 s sweep); the config reaches worker processes through their nanny
+    with dask.config.set({"distributed.worker.profile.enabled": False}), \
+            LocalCluster(**kw, **common) as cluster, Client(cluster) as cl:
         yield cl
 
 
