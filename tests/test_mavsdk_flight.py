@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 
 import pytest
 
@@ -145,9 +146,14 @@ def test_mavsdk_three_vehicles_at_once() -> None:
 
 
 def test_mavsdk_one_vehicle_lockstep() -> None:
-    """As fast as the CPU allows: timeouts stay in wall-clock terms, heartbeats keep coming."""
+    """As fast as the CPU allows: timeouts stay in wall-clock terms, heartbeats keep coming.
+    The flight's simulated time (take-off, two moves, landing: about 29 s) runs ahead of the
+    wall clock (about 25x on a quiet machine; 2x is asked)."""
     cfg = FleetConfig(count=1, listen_ports=[0], send_ports=[None], lockstep=True,
                       physics_hz=25.0)
+    t0 = time.monotonic()
     with Fleet(cfg) as fleet:
         asyncio.run(fly(fleet, 0, "udpout://{}:{}".format(*fleet.endpoint(0))))
-        assert fleet.sim_time_s > 30.0
+        wall = time.monotonic() - t0
+        assert fleet.sim_time_s > 20.0  # the whole flight was simulated
+        assert fleet.sim_time_s > 2.0 * wall, (fleet.sim_time_s, wall)
