@@ -1,6 +1,9 @@
 """The D2D exchange, compiled: each present agent inquires every present j != i within r.
 
-Exact at any size without enumerating pairs. Per run, the present agents go into a
+Exact at any size without enumerating pairs. A lossless channel (the paper's D2D) uses the
+cell aggregates of `d2d_grid` (cheap where the swarm is dense; a plain pair loop for at most
+BRUTE_MAX_AGENTS agents). A lossy one needs a draw per pair, and uses a k-d tree that may
+skip pairs which could not improve the best. Per run, the present agents go into a
 balanced k-d tree (median splits along the wider side, leaves of <= LEAF_SIZE agents); each
 node keeps the bounding box of its agents and holds them in reading order (one sort, then a
 stable partition per level). For agent i the tree is walked from the root:
@@ -26,6 +29,7 @@ import numpy as np
 from numba import njit, prange
 
 from mavswarm.core.channel import keep_probability
+from mavswarm.core.d2d_grid import grid_min_run
 from mavswarm.core.kth import kth_smallest
 from mavswarm.core.par import use_parallel
 from mavswarm.core.rng import pair_uniform
@@ -44,7 +48,9 @@ def d2d_exchange(pos: np.ndarray, d_hat: np.ndarray, present: np.ndarray, radius
     """
     kernel = _d2d_exchange_parallel if use_parallel(*d_hat.shape, 20.0) else \
         _d2d_exchange_serial
-    order = np.argsort(d_hat, axis=1, kind="stable")  # numpy's sort is far faster than numba's
+    # the tree (lossy) walks agents in reading order; numpy's sort is far faster than numba's
+    order = np.argsort(d_hat, axis=1, kind="stable") if lossy and cap < 0 else \
+        np.empty((d_hat.shape[0], 0), np.int64)
     return kernel(pos, d_hat, order, present, radius, loss, edge_loss, lossy, chan_keys, t,
                   cap, budget_keys)
 
@@ -88,9 +94,10 @@ def _d2d_exchange_parallel(pos, d_hat, order, present, radius, loss, edge_loss, 
 @njit(cache=True)
 def _tree_run(pos, d_hat, order, present, radius, loss, edge_loss, lossy, key, t, heard_d,
               heard_pos):
-    """One run of the tree search; fills heard_d/heard_pos, returns the inquiries made.
-    order: the agents in reading order (stable argsort of d_hat); not read for a lossless
-    swarm of at most BRUTE_MAX_AGENTS (that pair loop needs no sort)."""
+    """One run's D2D search; fills heard_d/heard_pos, returns the inquiries made. Lossless:
+    a pair loop (at most BRUTE_MAX_AGENTS) or the cell aggregates of `d2d_grid`; lossy: the
+    tree. order: the agents in reading order (stable argsort of d_hat), read only by the
+    tree; may be empty for a lossless run (then computed if the tree is needed after all)."""
     N = d_hat.size
     if not lossy and N <= BRUTE_MAX_AGENTS:
         ag = np.empty(N, dtype=np.int64)
@@ -100,6 +107,12 @@ def _tree_run(pos, d_hat, order, present, radius, loss, edge_loss, lossy, key, t
                 ag[m] = i
                 m += 1
         return _brute_min_run(pos, d_hat, ag[:m], radius, heard_d, heard_pos) if m >= 2 else 0
+    if not lossy:
+        inquiries = grid_min_run(pos, d_hat, present, radius, heard_d, heard_pos)
+        if inquiries >= 0:
+            return inquiries
+    if order.size != N:  # positions too far apart for the grid: the tree needs the order
+        order = np.argsort(d_hat, kind="mergesort")
     perm0 = np.empty(N, dtype=np.int64)
     m = 0
     for i in order:  # the present agents, ascending in reading

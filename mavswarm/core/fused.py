@@ -21,7 +21,7 @@ import numpy as np
 from numba import njit, prange
 
 from mavswarm.core.bs import _bs_run
-from mavswarm.core.d2d import BRUTE_MAX_AGENTS, TX_PER_D2D_INQUIRY, _tree_run
+from mavswarm.core.d2d import TX_PER_D2D_INQUIRY, _tree_run
 from mavswarm.core.dt import _dt_run
 from mavswarm.core.observe import _observe_run
 from mavswarm.core.par import use_parallel
@@ -133,8 +133,7 @@ def _run_block(
                     txr = _bs_run(pos, d_hat, present, present, k, u_pick, u_chan, lossy,
                                   bs_keep, heard_d, heard_pos)
                 else:
-                    order = np.argsort(d_hat, kind="mergesort") if lossy or \
-                        N > BRUTE_MAX_AGENTS else no_order  # a small lossless swarm: no sort
+                    order = np.argsort(d_hat, kind="mergesort") if lossy else no_order
                     txr = TX_PER_D2D_INQUIRY * _tree_run(
                         pos, d_hat, order, present, radius, loss, edge_loss, lossy,
                         chan_keys[r], t, heard_d, heard_pos)
