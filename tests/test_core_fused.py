@@ -20,6 +20,7 @@ CASES = {
     "bs-full": (SchemeConfig("bs", k=None), 20, {}),
     "bs-lossy": (SchemeConfig("bs", k=2, channel=LOSSY), 20, {}),
     "d2d-small": (SchemeConfig("d2d", radius_m=100.0, channel=LOSSY), 30, {}),
+    "d2d-grid": (SchemeConfig("d2d", radius_m=80.0), 300, {}),
     "d2d-tree-edge": (SchemeConfig("d2d", radius_m=80.0,
                                    channel=ChannelConfig(0.1, d2d_edge_loss=0.8)), 300, {}),
     "dt-total-budget": (SchemeConfig("dt", budget_total=600), 20, {}),

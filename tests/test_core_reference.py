@@ -32,6 +32,17 @@ def test_reference_loop_agrees_round_by_round(scheme):
     assert np.abs(np.diff(ref, axis=0)).max() > 0.1  # the swarm really moved
 
 
+def test_reference_loop_agrees_on_the_cell_aggregate_path():
+    """Above 128 agents lossless D2D runs the cell-aggregate search (`core.d2d_grid`): the
+    reference loop's plain pair scan still agrees round by round."""
+    mission = Mission(rounds=20, agents=AgentsSpec(150),
+                      scheme=SchemeConfig("d2d", radius_m=80.0), sensor=SensorSpec(sigma_m=1.0))
+    positions, log = record_run(mission, seed=4)
+    ref = reference(mission, log, mission.rounds)
+    np.testing.assert_allclose(positions, ref, rtol=0, atol=1e-9)
+    assert np.abs(np.diff(ref, axis=0)).max() > 0.1
+
+
 def test_reference_pair_hash_matches_the_kernels():
     from mavswarm.core.rng import pair_uniforms
     from tests.reference_loop import pair_uniform
