@@ -45,10 +45,10 @@ def _layout(kind, n, radius, rng):
     return np.round(rng.random((n, 2)) * 12) * step
 
 
-def _check(pos, d, present, radius):
+def _check(pos, d, present, radius, spare=-1):
     N = d.size
     heard, heard_pos = np.full(N, np.inf), pos.copy()
-    inq = grid_min_run(pos, d, present, radius, heard, heard_pos)
+    inq = grid_min_run(pos, d, present, radius, heard, heard_pos, spare)
     best, src, pairs = _brute(pos, d, present, radius)
     assert inq == pairs
     np.testing.assert_array_equal(heard, best)
@@ -88,6 +88,20 @@ def test_dense_core_cut_into_sub_cells():
     assert n_core > 10 * LEAF
 
 
+def test_deep_sub_cells_grow_the_node_and_stack_arrays():
+    """Agents at 100 + 40 * 0.5^k (each cut peels one off) seen by probes whose circles pass
+    between them: sub-cells 40 levels deep, more than the node arrays (spare = 0) and the
+    64-entry stacks hold at first; still exact."""
+    k = np.arange(46)
+    line = np.c_[100 + 40 * 0.5 ** k, 100 + 30 * 0.5 ** k]
+    probes = np.c_[50 + 40 * 0.5 ** np.arange(5, 40, 5), np.full(7, 100.0)]
+    pos = np.concatenate([line, line, probes])  # duplicates too
+    rng = np.random.default_rng(8)
+    d = rng.random(pos.shape[0])
+    for spare in (0, -1):
+        _check(pos, d, np.ones(pos.shape[0], bool), 50.0, spare)
+
+
 def test_duplicates_exactly_at_the_radius_and_non_finite():
     pos = np.array([[0.0, 0.0], [0.0, 0.0], [50.0, 0.0], [50.0, 0.0], [0.0, 50.0],
                     [30.0, 40.0], [30.0, 40.000001], [np.nan, 0.0], [0.0, np.inf],
@@ -98,7 +112,7 @@ def test_duplicates_exactly_at_the_radius_and_non_finite():
     present[9::10] = False  # absent agents neither inquire nor are heard
     _check(pos, d, present, 50.0)
     heard = np.full(n, np.inf)
-    grid_min_run(pos, d, present, 50.0, heard, pos.copy())
+    grid_min_run(pos, d, present, 50.0, heard, pos.copy(), -1)
     assert heard[0] == 1.0  # (50, 0) at exactly r, lowest index among the equal readings
     assert np.isinf(heard[7]) and np.isinf(heard[8])  # non-finite positions hear no one
 
@@ -107,7 +121,7 @@ def test_infinite_readings_are_never_heard_and_nan_never_wins():
     pos = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]] * 50)
     d = np.tile([np.inf, np.nan, np.inf], 50)
     heard, hp = np.full(150, np.inf), pos.copy()
-    assert grid_min_run(pos, d, np.ones(150, bool), 5.0, heard, hp) == 150 * 149
+    assert grid_min_run(pos, d, np.ones(150, bool), 5.0, heard, hp, -1) == 150 * 149
     assert np.isinf(heard).all() and (hp == pos).all()
 
 
@@ -119,7 +133,7 @@ def test_positions_too_far_apart_fall_back_to_the_tree():
     pos[0], pos[1] = [1.5e308, 0.0], [-1.5e308, 0.0]
     d = rng.random(300)
     heard = np.full(300, np.inf)
-    assert grid_min_run(pos, d, np.ones(300, bool), 50.0, heard, pos.copy()) == -1
+    assert grid_min_run(pos, d, np.ones(300, bool), 50.0, heard, pos.copy(), -1) == -1
     ex = exchange(SchemeConfig("d2d", radius_m=50.0), pos[None], d[None], np.ones((1, 300), bool),
                   d[None], pos[None], BatchRng(0, 1))
     best, src, pairs = _brute(pos, d, np.ones(300, bool), 50.0)

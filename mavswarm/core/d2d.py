@@ -108,7 +108,7 @@ def _tree_run(pos, d_hat, order, present, radius, loss, edge_loss, lossy, key, t
                 m += 1
         return _brute_min_run(pos, d_hat, ag[:m], radius, heard_d, heard_pos) if m >= 2 else 0
     if not lossy:
-        inquiries = grid_min_run(pos, d_hat, present, radius, heard_d, heard_pos)
+        inquiries = grid_min_run(pos, d_hat, present, radius, heard_d, heard_pos, -1)
         if inquiries >= 0:
             return inquiries
     if order.size != N:  # positions too far apart for the grid: the tree needs the order

@@ -159,11 +159,13 @@ def _inside(s0, s1, xs, ys, ds, ids, ad, aj, r2):
 
 
 @njit(cache=True)
-def grid_min_run(pos, d_hat, present, radius, heard_d, heard_pos):
+def grid_min_run(pos, d_hat, present, radius, heard_d, heard_pos, spare=-1):
     """One lossless run: for every present agent with a finite position, the lowest reading
     within radius (ties: the lowest index) into heard_d/heard_pos (left as they are for an
     agent that hears no one). Returns the number of inquiries (ordered pairs within r), or
-    -1 if the positions span more than float64 can difference (the caller falls back)."""
+    -1 if the positions span more than float64 can difference (the caller falls back).
+    spare: room for sub-cells allocated up front (-1: m // 2 + 64; the arrays grow when
+    full, which a test forces with 0)."""
     N = d_hat.size
     ag = np.empty(N, np.int64)
     m = 0
@@ -202,7 +204,7 @@ def grid_min_run(pos, d_hat, present, radius, heard_d, heard_pos):
         fill[cid[k]] += 1
         i = ag[k]
         xs[s], ys[s], ds[s], ids[s] = pos[i, 0], pos[i, 1], d_hat[i], i
-    cap = nc + 64 + m // 2
+    cap = nc + (m // 2 + 64 if spare < 0 else spare)
     fb, ib = np.empty((cap, 7)), np.empty((cap, 6), np.int64)
     for c in range(nc):  # nodes 0 .. nc-1 are the grid's cells
         _summarise(fb, ib, c, start[c], start[c + 1], xs, ys, ds, ids)
