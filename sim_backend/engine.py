@@ -37,6 +37,7 @@ ROUND_STREAMS = (33, 251)  # a round's jump lasts until these fell due for every
 _TIMED_MODES = tuple(px4.custom_mode(*m) for m in (px4.TAKEOFF, px4.LAND, px4.RTL))
 _OFFBOARD = px4.custom_mode(*px4.OFFBOARD)
 _HOLD = px4.custom_mode(*px4.HOLD)
+_DUE_EPS_S = 1e-9  # streams due within this of a tick fall due at that tick
 
 
 def build_arrays(cfg: FleetConfig) -> FleetArrays:
@@ -324,7 +325,10 @@ class Engine:
     def _due(self, t: float, wall_now_s: float | None,
              emit: np.ndarray | None = None) -> np.ndarray:
         a = self.arrays
-        due = a.next_due_s <= t
+        # with a tolerance: a due time summed from intervals (92.32 + 0.2) can sit a rounding
+        # error past the tick time that a jump stops at (`round_until_s`), which then left
+        # that stream undue and the round's report unsent until the server asked again
+        due = a.next_due_s <= t + _DUE_EPS_S
         if wall_now_s is not None:  # keepalive: a heartbeat at least every wall second
             late = (wall_now_s - self.last_hb_wall) >= 1.25
             due[:, 0] |= late & np.isfinite(a.interval_s[:, 0])
