@@ -184,12 +184,17 @@ def _dispatch(args: argparse.Namespace) -> int:
               f"{mission.metrics.arrival_radius_m:g} m = {summary[f'median_rounds_to_{tag}']}, "
               f"final mean distance {summary['final_mean_distance_m']:.2f} m")
         return 0
-    from mavswarm.twin.server import run_mission
+    from mavswarm.plots.workers import FigureWorkers
+    from mavswarm.twin.server import TwinOptions, run_mission
 
     _check_live_limits(mission)
-    with claim_out(out) as real:  # one writer per folder: a second `run` exits 2
-        code = run_mission(mission, real, progress=not args.quiet)
-        _draw_run(real)
+    # one writer per folder (a second `run` exits 2); the figure workers load matplotlib
+    # while the vehicles fly, start drawing once the rounds are written (while the vehicles
+    # land) and draw the parts side by side
+    with claim_out(out) as real, FigureWorkers() as workers:
+        code = run_mission(mission, real, progress=not args.quiet,
+                           options=TwinOptions(on_rounds_end=workers.start))
+        _draw_run(real, workers)
     return code
 
 
@@ -204,13 +209,14 @@ def _check_live_limits(mission) -> None:
                            f"{need} open files; this process may open {soft} (ulimit -n)")
 
 
-def _draw_run(out: Path) -> None:
-    """The live run's figures from its files, after the vehicles have landed; a failure to
-    draw (or a Ctrl-C while drawing) costs the figures, never the flight's exit code."""
-    from mavswarm.plots import PlotError, redraw
+def _draw_run(out: Path, workers) -> None:
+    """The live run's figures from its files (by `workers`, a `plots.workers.FigureWorkers`),
+    after the vehicles have landed; a failure to draw (or a Ctrl-C while drawing) costs the
+    figures, never the flight's exit code."""
+    from mavswarm.plots import PlotError
 
     try:
-        redraw(out)
+        workers.redraw(out)
     except (PlotError, OSError, ValueError) as exc:
         print(f"mavswarm: warning: figures not drawn: {exc}", file=sys.stderr)
     except KeyboardInterrupt:

@@ -165,8 +165,14 @@ def draw_simulate(folder: Path, summary: dict, animation_frames: int = 120) -> l
 
 
 # ---- live run -----------------------------------------------------------------------------
-def draw_live(folder: Path, summary: dict, animation_frames: int = 120) -> list[Path]:
-    """convergence, scenario / trajectory maps and animation of a live run folder."""
+LIVE_PARTS = ("convergence", "maps", "animation")  # draw_live's independent parts
+
+
+def draw_live(folder: Path, summary: dict, animation_frames: int = 120,
+              parts: tuple[str, ...] = LIVE_PARTS) -> list[Path]:
+    """convergence, scenario / trajectory maps and animation of a live run folder (`parts`
+    picks some of them: each part reads the files on its own, so parts can be drawn apart,
+    e.g. in parallel processes by `plots.workers`)."""
     mission = summary["mission"]
     size, spill, radius, fraction = _mission_bits(mission)
     path = folder / "rounds.csv"
@@ -174,11 +180,15 @@ def draw_live(folder: Path, summary: dict, animation_frames: int = 120) -> list[
     if rounds["round"].size == 0:
         return []
     mode = summary.get("vehicles_mode", "live")
-    title = f"{mission['name']}: live ({mode}), {_scheme_title(mission)}"
-    fig = convergence_figure(rounds["round"], _col(rounds, path, "mean_m"),
-                             _col(rounds, path, "median_m"), _col(rounds, path, "within"),
-                             fraction, radius, title)
-    paths = save(fig, folder, "convergence")
+    paths: list[Path] = []
+    if "convergence" in parts:
+        title = f"{mission['name']}: live ({mode}), {_scheme_title(mission)}"
+        fig = convergence_figure(rounds["round"], _col(rounds, path, "mean_m"),
+                                 _col(rounds, path, "median_m"), _col(rounds, path, "within"),
+                                 fraction, radius, title)
+        paths += save(fig, folder, "convergence")
+    if "maps" not in parts and ("animation" not in parts or animation_frames <= 0):
+        return paths
     traj = read_numeric(folder / "trajectories.csv")
     if traj["round"].size == 0:
         return paths
@@ -192,7 +202,8 @@ def draw_live(folder: Path, summary: dict, animation_frames: int = 120) -> list[
     tx[t[keep].astype(int)] = _col(rounds, path, "model_tx_cum")[keep]
     scene = Scene(size, spill, radius, xy, within, tx, mission["scheme"]["kind"],
                   f"{mission['name']}, live ({mode})")
-    return paths + save_maps(scene, folder, animation_frames)
+    return paths + save_maps(scene, folder, animation_frames if "animation" in parts else 0,
+                             maps="maps" in parts)
 
 
 # ---- experiments --------------------------------------------------------------------------
@@ -299,8 +310,10 @@ def folder_kind(summary: dict) -> str:
     raise PlotError("summary.json: not a run, simulate or experiment summary")
 
 
-def redraw(folder: Path, animation_frames: int = 120) -> list[Path]:
-    """Draw every figure of output folder `folder` from its files; returns the files written."""
+def redraw(folder: Path, animation_frames: int = 120,
+           parts: tuple[str, ...] = LIVE_PARTS) -> list[Path]:
+    """Draw every figure of output folder `folder` from its files; returns the files written.
+    A live run's folder draws only `parts` (of LIVE_PARTS)."""
     folder = Path(folder)
     if not folder.is_dir():
         raise PlotError(f"{folder}: not a folder")
@@ -314,7 +327,7 @@ def redraw(folder: Path, animation_frames: int = 120) -> list[Path]:
     try:
         with paper_style():
             if kind == "live":
-                return draw_live(folder, summary, animation_frames)
+                return draw_live(folder, summary, animation_frames, parts)
             if kind == "experiment":
                 return draw_experiment(folder, summary)
             return draw_simulate(folder, summary, animation_frames)

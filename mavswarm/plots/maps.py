@@ -297,10 +297,14 @@ class _FFMpegFrames(animation.FFMpegWriter):
         self._proc.stdin.write(rgba)
 
 
-def save_maps(scene: Scene, folder: Path, animation_frames: int = 120) -> list[Path]:
-    """scenario_map, trajectory_map (PNG + PDF) and the animation of `scene` into `folder`."""
-    paths = save(scenario_figure(scene), folder, "scenario_map")
-    paths += save(trajectory_figure(scene), folder, "trajectory_map")
+def save_maps(scene: Scene, folder: Path, animation_frames: int = 120,
+              maps: bool = True) -> list[Path]:
+    """scenario_map, trajectory_map (PNG + PDF; unless `maps` is False) and the animation
+    (unless `animation_frames` is 0) of `scene` into `folder`."""
+    paths: list[Path] = []
+    if maps:
+        paths += save(scenario_figure(scene), folder, "scenario_map")
+        paths += save(trajectory_figure(scene), folder, "trajectory_map")
     if animation_frames > 0:
         paths += animate(scene, folder, max_frames=animation_frames)
     return paths

@@ -89,6 +89,9 @@ class TwinOptions:
     on_round: Callable[[int, object], None] | None = None  # (round, fleet or None): tests' faults
     on_land: Callable[[object], None] | None = None  # (fleet or None) when landing starts
     emulator_in_process: bool = False  # True: the fleet runs as a thread of the server
+    # called with the run folder once the round loop ended and its files (rounds.csv,
+    # trajectories.csv) are complete, before the landing: `mavswarm run` starts drawing there
+    on_rounds_end: Callable[[Path], None] | None = None
 
 
 class MissionAbortError(RuntimeError):
@@ -550,6 +553,8 @@ class LiveRun:
         except NoVehiclesError as exc:
             raise MissionAbortError(EXIT_FAILED, f"mission stopped: {exc}",
                                     "no vehicle left") from None
+        if self.opts.on_rounds_end is not None:
+            self.opts.on_rounds_end(self.folder.dir)
 
     def _phases(self, stage: str):
         """The progress hook of the waits: report the fleet's phases in `stage`."""
