@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import platform
 from dataclasses import asdict, is_dataclass
@@ -104,6 +105,8 @@ class RunFolder:
 
 
 def _fmt(v):
+    if type(v) is float:  # the common case first (a round writes ~10 per vehicle)
+        return f"{v:.4f}" if math.isfinite(v) else ""
     if isinstance(v, float | np.floating):
         return "" if not np.isfinite(v) else f"{float(v):.4f}"
     if isinstance(v, np.bool_ | bool):

@@ -263,13 +263,13 @@ class RoundLoop:
             self.on_round(t)
 
     def _traj_rows(self, t: int, snap: FleetSnapshot) -> list[tuple]:
-        rows = []
-        for s in self.fleet.sessions:
-            i = s.index
-            rows.append((t, i, s.sysid, snap.pos_m[0, i, 0], snap.pos_m[0, i, 1], snap.alt_m[i],
-                         snap.d_hat_m[0, i], bool(snap.present[0, i]), self.targets[0, i, 0],
-                         self.targets[0, i, 1]))
-        return rows
+        ss = self.fleet.sessions
+        idx = [s.index for s in ss]
+        pos, tgt = snap.pos_m[0, idx], self.targets[0, idx]
+        return list(zip([t] * len(idx), idx, [s.sysid for s in ss], pos[:, 0].tolist(),
+                        pos[:, 1].tolist(), snap.alt_m[idx].tolist(),
+                        snap.d_hat_m[0, idx].tolist(), snap.present[0, idx].tolist(),
+                        tgt[:, 0].tolist(), tgt[:, 1].tolist(), strict=True))
 
 
 def warm_core(mission: Mission) -> None:

@@ -31,7 +31,7 @@ from mavswarm.signing import unsigned_warning
 from mavswarm.twin.fleet_io import FleetIO, LinkOpenError
 from mavswarm.twin.fleet_round import FleetRound, RoundSpec, down, heard, settled
 from mavswarm.twin.link import Traffic
-from mavswarm.twin.radio import check_live_link, radio_plan
+from mavswarm.twin.radio import check_live_link, link_impairment, radio_plan
 from mavswarm.twin.results import RunFolder
 from mavswarm.twin.rounds import (
     READVANCE_BLIND,
@@ -154,6 +154,10 @@ def layer_alt_m(mission: Mission, index: int) -> float:
     return mission.flight.layer_alt_m(index)
 
 
+# the embedded client-coupled fleet on a clean wire enters OFFBOARD on one setpoint received
+# within COM_OF_LOSS_T (wall clock there); real PX4, and a radio that may lose the first
+# setpoints, get the full lead (SessionConfig.lead_s, 1 s)
+COUPLED_STREAM_LEAD_S = 0.15
 TELEMETRY_BUDGET_MSGS_S = 20_000.0  # position + reading messages per wall second, all vehicles
 SETPOINT_BUDGET_MSGS_S = 2_000.0  # setpoint re-streams per wall second, all vehicles
 PX4_MIN_SETPOINT_HZ = 2.5  # PX4 leaves OFFBOARD below ~2 Hz (COM_OF_LOSS_T, 1 s by default)
@@ -213,7 +217,9 @@ def session_config(mission: Mission, index: int, opts: TwinOptions) -> SessionCo
     return SessionConfig(
         layer_alt_m=layer_alt_m(mission, index), arrival_tolerance_m=f.arrival_tolerance_m,
         setpoint_rate_hz=restream_rate_hz(mission), heartbeat_timeout_s=f.heartbeat_timeout_s,
-        virtual_sensor=mission.sensor.source == "virtual", streams=streams)
+        virtual_sensor=mission.sensor.source == "virtual", streams=streams,
+        stream_lead_s=COUPLED_STREAM_LEAD_S if em is not None and em.coupled
+        and not link_impairment(mission)[0].active else None)
 
 
 def _install_signals(stop: Stopper) -> list[int]:

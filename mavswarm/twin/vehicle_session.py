@@ -468,13 +468,18 @@ class VehicleSession(SafetyMixin):
         if self.tel.mode == flight:
             self._enter(Phase.READY, now)
             self.events.append((now, self.ap.mode_name(flight).lower()))
-        elif now - self._phase_s >= (self.cfg.lead_s if self.ap.restream_setpoints else 0.0):
+        elif now - self._phase_s >= (self._stream_lead_s if self.ap.restream_setpoints else 0.0):
             self._phase_s = now
             self._step_tries += 1
             if self._step_tries > self.cfg.step_attempts:
                 self._fail(f"{self.ap.mode_name(flight).lower()}: not entered", now)
                 return
             self._set_mode(flight, self.ap.mode_name(flight).lower(), armed=True)
+
+    @property
+    def _stream_lead_s(self) -> float:
+        lead = self.cfg.stream_lead_s
+        return self.cfg.lead_s if lead is None else lead
 
     def _step_ready(self, now: float) -> None:
         """Back into the flight mode (OFFBOARD / GUIDED) when a failsafe took the vehicle out

@@ -52,6 +52,9 @@ class SessionConfig:
     retry_s: float = 0.5
     attempts: int = 6
     lead_s: float = 1.0
+    # the setpoint stream's lead before DO_SET_MODE OFFBOARD (None: lead_s); PX4 wants a
+    # stream (> 2 Hz) first, the embedded lockstep emulator one setpoint within COM_OF_LOSS_T
+    stream_lead_s: float | None = None
     preflight_timeout_s: float = 60.0
     climb_timeout_s: float = 120.0
     land_retry_s: float = 2.0  # re-send NAV_LAND / DISARM this often until confirmed down
