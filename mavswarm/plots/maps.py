@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from matplotlib import animation
-from matplotlib.collections import LineCollection
 
 from mavswarm.plots.style import COLUMN_IN, figure, pyplot, save
 
@@ -104,6 +103,8 @@ def marker_size(n: int, base: float) -> float:
 
 
 def _paths(ax, xy: np.ndarray, legend: bool) -> None:
+    from matplotlib.collections import LineCollection
+
     n = xy.shape[1]
     shown = np.unique(np.linspace(0, n - 1, min(n, MAX_PATHS)).round().astype(int))
     sub = xy[:, shown]
@@ -177,6 +178,9 @@ def animate(scene: Scene, folder: Path, stem: str = "animation", max_frames: int
     line of text is drawn by Pillow in the title's font and place (matplotlib's Agg text costs
     ~30 ms per line, most of a frame).
     """
+    from matplotlib import animation
+    from matplotlib.collections import LineCollection
+
     plt = pyplot()
     fig = figure(COLUMN_IN, _height(scene, 2.9))
     ax = fig.add_subplot()
@@ -207,10 +211,11 @@ def animate(scene: Scene, folder: Path, stem: str = "animation", max_frames: int
                       f"transmissions: {int(round(scene.tx_cum[t])):,}")
 
     frames = [int(t) for t in frame_rounds(xy.shape[0] - 1, max_frames)]
+    pillow_frames, ffmpeg_frames = _frame_writers()
     writers: list[tuple[Path, animation.AbstractMovieWriter]] = [
-        (Path(folder) / f"{stem}.gif", _PillowFrames(fps=fps))]
+        (Path(folder) / f"{stem}.gif", pillow_frames(fps=fps))]
     if animation.writers.is_available("ffmpeg"):
-        writers.append((Path(folder) / f"{stem}.mp4", _FFMpegFrames(fps=fps)))
+        writers.append((Path(folder) / f"{stem}.mp4", ffmpeg_frames(fps=fps)))
     with contextlib.ExitStack() as stack:
         for path, writer in writers:
             stack.enter_context(writer.saving(fig, str(path), dpi))
@@ -272,29 +277,36 @@ class _Blitter:
         return data, (buf.shape[1], buf.shape[0])
 
 
-class _PillowFrames(animation.PillowWriter):
-    """matplotlib's Pillow (GIF) writer, fed ready frames; a fast 64-colour octree palette
-    per frame (the map has few colours)."""
+@functools.cache
+def _frame_writers() -> tuple[type, type]:
+    """(GIF, MP4) writers fed ready frames; defined on first use, so that importing the
+    plots (e.g. for the CLI's argument parser) does not load matplotlib."""
+    from matplotlib import animation
 
-    def add_frame(self, rgba: bytes, size: tuple[int, int]) -> None:
-        from PIL import Image
+    class _PillowFrames(animation.PillowWriter):
+        """matplotlib's Pillow (GIF) writer, fed ready frames; a fast 64-colour octree palette
+        per frame (the map has few colours)."""
 
-        im = Image.frombuffer("RGBA", size, rgba, "raw", "RGBA", 0, 1).convert("RGB")
-        self._frames.append(im.quantize(colors=64, method=Image.Quantize.FASTOCTREE,
-                                        dither=Image.Dither.NONE))
+        def add_frame(self, rgba: bytes, size: tuple[int, int]) -> None:
+            from PIL import Image
 
+            im = Image.frombuffer("RGBA", size, rgba, "raw", "RGBA", 0, 1).convert("RGB")
+            self._frames.append(im.quantize(colors=64, method=Image.Quantize.FASTOCTREE,
+                                            dither=Image.Dither.NONE))
 
-class _FFMpegFrames(animation.FFMpegWriter):
-    """matplotlib's ffmpeg pipe writer (MP4, H.264), fed ready RGBA frames."""
+    class _FFMpegFrames(animation.FFMpegWriter):
+        """matplotlib's ffmpeg pipe writer (MP4, H.264), fed ready RGBA frames."""
 
-    def __init__(self, **kw: object) -> None:
-        # h264 wants even frame sizes: pad by one pixel where the figure's size is odd
-        super().__init__(codec="h264", extra_args=["-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2"],
-                         **kw)
-        self.frame_format = "rgba"
+        def __init__(self, **kw: object) -> None:
+            # h264 wants even frame sizes: pad by one pixel where the figure's size is odd
+            super().__init__(codec="h264", extra_args=["-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2"],
+                             **kw)
+            self.frame_format = "rgba"
 
-    def add_frame(self, rgba: bytes, size: tuple[int, int]) -> None:
-        self._proc.stdin.write(rgba)
+        def add_frame(self, rgba: bytes, size: tuple[int, int]) -> None:
+            self._proc.stdin.write(rgba)
+
+    return _PillowFrames, _FFMpegFrames
 
 
 def save_maps(scene: Scene, folder: Path, animation_frames: int = 120,

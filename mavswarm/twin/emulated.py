@@ -79,13 +79,14 @@ class LockstepControl:
 
 def start_fleet(mission: Mission, signing_key: bytes | None,
                 streams: tuple[tuple[int, float], ...], in_process: bool = False,
-                ) -> tuple[object, list[str], list[int], list[socket.socket],
-                           LockstepControl | None]:
+                child=None) -> tuple[object, list[str], list[int], list[socket.socket],
+                                     LockstepControl | None]:
     """Start the fleet (a child process, or a thread of this one) with the twin's stream plan
     `streams` ((message id, Hz) pairs) as its default rates; returns (fleet, urls, sysids,
-    the server's bound sockets, the lockstep control or None). The caller stops the fleet
-    and closes the sockets and the control."""
-    from mavswarm.twin.emulator_proc import ProcessFleet
+    the server's bound sockets, the lockstep control or None). `child`: a process from
+    `emulator_proc.spawn_child()`, spawned early, that the fleet takes over. The caller
+    stops the fleet and closes the sockets and the control."""
+    from mavswarm.twin.emulator_proc import ProcessFleet, end_child
     from sim_backend.fleet import Fleet, FleetConfig
     from sim_backend.streams import DEFAULT_RATES_HZ
 
@@ -101,9 +102,21 @@ def start_fleet(mission: Mission, signing_key: bytes | None,
         rates, chem_hz = {}, 0.0
     elif em.coupled:  # coalesced per jump: slow what the rounds do not read (vehicle time)
         rates.update(LOCKSTEP_RATES_HZ)
-    socks = _server_sockets(n)
+    try:
+        socks = _server_sockets(n)
+    except BaseException:
+        if child is not None:
+            end_child(child)
+        raise
     ports = [s.getsockname()[1] for s in socks]
-    control = LockstepControl() if em.coupled else None
+    try:
+        control = LockstepControl() if em.coupled else None
+    except BaseException:
+        for s in socks:
+            s.close()
+        if child is not None:
+            end_child(child)
+        raise
     cfg = FleetConfig(
         count=n, host="127.0.0.1", listen_ports=[0] * n, send_ports=ports, peer_only=True,
         sysids=sysids,
@@ -115,7 +128,7 @@ def start_fleet(mission: Mission, signing_key: bytes | None,
         seed=mission.seed, signing_key=signing_key, stream_rates_hz=rates,
         control_port=control.port if control is not None else None,
         autopilot=em.autopilot, ready_delay_s=em.ready_delay_s)
-    fleet = Fleet(cfg) if in_process else ProcessFleet(cfg)
+    fleet = Fleet(cfg) if in_process else ProcessFleet(cfg, child)
     try:
         fleet.start()
         urls = [f"udpin:127.0.0.1:{sp}?peer={host}:{port}"

@@ -37,15 +37,36 @@ def _recv(fh):
     return pickle.loads(fh.read(size))
 
 
-class ProcessFleet:
-    """A `sim_backend.fleet.Fleet` running in a child process (same API, proxied)."""
+def spawn_child() -> subprocess.Popen:
+    """Start the child process; it imports the emulator, then waits for its config (so a
+    caller can spawn it early and do other work while it loads: `ProcessFleet(cfg, proc)`).
+    Whoever spawns it and never hands it to a ProcessFleet ends it (`end_child`)."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [p for p in (os.environ.get("PYTHONPATH"), _root()) if p])}
+    return subprocess.Popen([sys.executable, "-m", "mavswarm.twin.emulator_proc"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
 
-    def __init__(self, cfg) -> None:
+
+def end_child(proc: subprocess.Popen) -> None:
+    """End a spawned child that got no config: closing its stdin ends it."""
+    for fh in (proc.stdin, proc.stdout):
+        if fh is not None and not fh.closed:
+            with contextlib.suppress(OSError):
+                fh.close()
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+class ProcessFleet:
+    """A `sim_backend.fleet.Fleet` running in a child process (same API, proxied); `proc`:
+    a child from `spawn_child()` already loading (default: spawn one now)."""
+
+    def __init__(self, cfg, proc: subprocess.Popen | None = None) -> None:
         self.cfg = cfg
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(
-            [p for p in (os.environ.get("PYTHONPATH"), _root()) if p])}
-        self.proc = subprocess.Popen([sys.executable, "-m", "mavswarm.twin.emulator_proc"],
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
+        self.proc = proc if proc is not None else spawn_child()
         self._lock = threading.Lock()
         self._endpoints: list[tuple[str, int]] = []
         self._control: tuple[str, int] | None = None

@@ -272,6 +272,7 @@ class LiveRun:
         self.folder: RunFolder | None = None
         self.tlog: TlogWriter | None = None
         self.fleet = None  # the embedded emulator (emulate mode)
+        self._child = None  # its process, spawned early, until the fleet takes it over
         self.io: FleetIO | None = None
         self.fr: FleetRound | None = None
         self.loop: RoundLoop | None = None
@@ -319,6 +320,10 @@ class LiveRun:
         """Open links, then the run folder, then fly; close everything whatever happens."""
         try:
             key = self.mission.signing.secret if self.mission.signing is not None else None
+            if self.mission.vehicles.emulate is not None and not self.opts.emulator_in_process:
+                from mavswarm.twin.emulator_proc import spawn_child
+
+                self._child = spawn_child()  # it loads the emulator while numba loads here
             warm_core(self.mission)  # before any link: nothing flies while numba loads
             try:
                 await self._open_links(key)
@@ -406,8 +411,9 @@ class LiveRun:
         from mavswarm.twin.emulated import start_fleet
 
         try:
+            child, self._child = self._child, None  # the fleet owns it from here
             self.fleet, self.urls, sysids, self._sockets, self.lockstep = start_fleet(
-                m, key, stream_plan(m, self.opts), self.opts.emulator_in_process)
+                m, key, stream_plan(m, self.opts), self.opts.emulator_in_process, child)
         except (OSError, RuntimeError) as exc:
             raise LinkOpenError(f"cannot start the embedded emulator fleet: {exc}") from None
         return list(zip(self.urls, sysids, strict=True))
@@ -622,6 +628,11 @@ class LiveRun:
             self.io.close()
         if self.fleet is not None:
             self.fleet.stop()
+        if self._child is not None:  # spawned, never handed to a fleet
+            from mavswarm.twin.emulator_proc import end_child
+
+            end_child(self._child)
+            self._child = None
         if self.lockstep is not None:
             self.lockstep.close()
         if self.tlog is not None:
