@@ -288,3 +288,57 @@ def test_tcpin_link_serves_the_next_client_once_the_first_has_gone():
         return got
 
     assert asyncio.run(main()) == [4, 4, 4]
+
+
+@pytest.mark.timeout(30)
+def test_batched_setpoints_are_pymavlink_frames_on_the_wire(monkeypatch):
+    """`FleetIO.send_all` frames a round's setpoints with one BatchEncoder call: the datagrams
+    each vehicle receives are byte for byte what pymavlink packs with that link's sequence
+    numbers (a second setpoint to one vehicle in the same batch included), and counted."""
+    n = 12
+    rx = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    for s in rx:
+        s.bind(("127.0.0.1", 0))
+        s.settimeout(5.0)
+    io = FleetIO([(f"udpout:127.0.0.1:{s.getsockname()[1]}", i + 1) for i, s in enumerate(rx)],
+                 lambda i, m: None, round_traffic=Traffic())
+
+    def setpoint(i: int, k: int) -> mavlink2.MAVLink_message:
+        return mavlink2.MAVLink_set_position_target_global_int_message(
+            0, i + 1, 1, mavlink2.MAV_FRAME_GLOBAL_INT, 3576, 473977420 + 1000 * i - k,
+            85455940 - 7 * i, 480.5 + i if i % 3 else 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+            0.0)
+
+    msgs = [(i, setpoint(i, 0)) for i in range(n)] + [(3, setpoint(3, 1))]
+    refs = [Link(src_system=255, src_component=190) for _ in range(n)]
+
+    packed: list[str] = []  # what pymavlink itself packed through the links
+    pack = Link.pack
+    monkeypatch.setattr(Link, "pack", lambda self, m: packed.append(m.get_type()) or pack(self, m))
+
+    async def main() -> tuple[int, list[str]]:
+        await io.open()
+        packed.clear()
+        for ch in io.channels:
+            assert (ch.link.mav.srcSystem, ch.link.mav.srcComponent) == (255, 190)
+            ch.link.mav.seq = (250 + ch.index) % 256  # 255 -> 0 inside the batch
+            refs[ch.index].mav.seq = (250 + ch.index) % 256
+        return io.send_all(msgs), list(packed)
+
+    try:
+        nbytes, by_pymavlink = asyncio.run(main())
+        want = [refs[i].pack(m) for i, m in msgs]
+        got = {i: [] for i in range(n)}
+        for i, _ in msgs:
+            got[i].append(rx[i].recvfrom(2048)[0])
+    finally:
+        io.close()
+        for s in rx:
+            s.close()
+    assert [f for i in range(n) for f in got[i]] == [
+        f for i in range(n) for (j, _), f in zip(msgs, want, strict=True) if j == i]
+    assert nbytes == sum(map(len, want))
+    assert by_pymavlink == ["SET_POSITION_TARGET_GLOBAL_INT"]  # the 2nd one to vehicle 3
+    assert io.channels[3].traffic.msgs[("tx", "SET_POSITION_TARGET_GLOBAL_INT")][0] == 2
+    assert [ch.link.mav.seq for ch in io.channels] == [(251 + i + (i == 3)) % 256
+                                                       for i in range(n)]

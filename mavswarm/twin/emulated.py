@@ -27,9 +27,12 @@ from mavswarm.core.rng import BatchRng
 from mavswarm.core.world import initial_positions
 from mavswarm.mission import Mission
 
-# lockstep: heartbeats also go out every 0.75 s of wall time and on every mode change, and the
-# health / landed state are read only at start-up and landing (and asked for when missing)
-LOCKSTEP_RATES_HZ = {0: 0.2, 1: 0.1, 245: 0.1}
+# lockstep (rates in vehicle time, which runs ~1 s per round there): heartbeats also go out
+# every KEEPALIVE_S of wall time and on every mode change, and the health / landed state are
+# read only at start-up and landing (a touchdown makes the landed state due at once; missing
+# ones are asked for), so these streams are kept slow: each round carries ~3 of their frames
+# for 50 vehicles (at 0.2 / 0.1 / 0.1 Hz it was ~27 beside the round's 100)
+LOCKSTEP_RATES_HZ = {0: 0.05, 1: 0.02, 245: 0.02}
 
 
 def start_positions_xy(mission: Mission) -> np.ndarray:

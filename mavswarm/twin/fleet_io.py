@@ -22,8 +22,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavswarm.mavlink_codec import BatchEncoder
 from mavswarm.signing import enable_signing
 from mavswarm.twin.link import RX, TX, Link, Traffic
 from mavswarm.twin.radio import RadioPlan
@@ -45,6 +47,11 @@ OnReconnect = Callable[[int], None]  # a vehicle's stream link connected again (
 READDRESS_S = 3.0  # a shared port's vehicle may move to a new source address after this silence
 
 
+BATCH_MIN = 8  # messages of one batched type sent together: framed by one BatchEncoder call
+_BATCHED = {mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT:
+            BatchEncoder(mavlink2.MAVLink_set_position_target_global_int_message)}
+
+
 @dataclass
 class VehicleChannel:
     """What the server holds per vehicle: its expected sysid/compid, counters and `send`."""
@@ -60,9 +67,10 @@ class VehicleChannel:
     addr_seen_s: float = -1e9
     forwarder: mavlink2.MAVLink | None = None
 
-    def send(self, msg: mavlink2.MAVLink_message) -> int:
-        """Encode, count and send one message to this vehicle; returns its size in bytes."""
-        buf = self.link.pack(msg)
+    def send(self, msg: mavlink2.MAVLink_message, buf: bytes | None = None) -> int:
+        """Encode, count and send one message to this vehicle; returns its size in bytes.
+        `buf`: its frame, already encoded with this link's next sequence number (batched)."""
+        buf = self.link.pack(msg) if buf is None else self.link.packed(msg, buf)
         if self.shared_link:
             self.traffic.add(TX, msg.get_type(), len(buf))
         self._write(buf)
@@ -168,6 +176,46 @@ class FleetIO:
             await transport.open()
         except OSError as exc:
             raise open_error(url, transport.endpoint, exc) from None
+
+    def send_all(self, msgs: list[tuple[int, mavlink2.MAVLink_message]]) -> int:
+        """Send (vehicle index, message) pairs in order; returns the bytes sent. On unsigned
+        links, BATCH_MIN or more messages of one batched type (a round's setpoints) are
+        framed together by a `BatchEncoder`: the same bytes as pymavlink's, ~5x less CPU."""
+        channels = self.channels
+        batch = None
+        if self.signing_key is None and len(msgs) >= BATCH_MIN:
+            rows = [k for k, (_, m) in enumerate(msgs) if m.id in _BATCHED]
+            if len(rows) >= BATCH_MIN:
+                batch = dict(zip(rows, self._frames([msgs[k] for k in rows]), strict=True))
+        if batch is None:
+            return sum(channels[i].send(m) for i, m in msgs)
+        return sum(channels[i].send(m, batch.get(k)) for k, (i, m) in enumerate(msgs))
+
+    def _frames(self, msgs: list[tuple[int, mavlink2.MAVLink_message]]) -> list[bytes | None]:
+        """Frames of `msgs` (one type per BatchEncoder call), None where pymavlink must
+        encode it (a link whose own ids differ from the server's usual ones)."""
+        out: list[bytes | None] = [None] * len(msgs)
+        by_type: dict[int, list[int]] = {}
+        for k, (_, m) in enumerate(msgs):
+            by_type.setdefault(m.id, []).append(k)
+        for mid, ks in by_type.items():
+            links = [self.channels[msgs[k][0]].link.mav for k in ks]
+            src = links[0].srcSystem, links[0].srcComponent
+            seen: set[int] = set()  # a second message to one vehicle: its seq comes later
+            same = []
+            for k, mav in zip(ks, links, strict=True):
+                i = msgs[k][0]
+                if (mav.srcSystem, mav.srcComponent) == src and i not in seen:
+                    seen.add(i)
+                    same.append(k)
+            enc = _BATCHED[mid]
+            vals = {name: [getattr(msgs[k][1], name) for k in same]
+                    for name in enc.msg_cls.fieldnames}
+            seq = np.array([self.channels[msgs[k][0]].link.mav.seq for k in same])
+            frames = enc.encode(vals, np.full(len(same), src[0]), seq, src[1])
+            for k, f in zip(same, frames, strict=True):
+                out[k] = f
+        return out
 
     def attach_tlog(self, tlog: TlogWriter) -> None:
         """Start logging to `tlog` (frames seen before it existed are written first)."""

@@ -282,6 +282,15 @@ class Link:
         """Forget a partial frame (a stream link reconnected: the next bytes start afresh)."""
         reset_parser(self.mav)
 
+    def packed(self, msg: mavlink2.MAVLink_message, buf: bytes) -> bytes:
+        """Account for `buf`, the frame of `msg` framed elsewhere with this link's next
+        sequence number (`BatchEncoder`, unsigned links): as `pack` does after encoding."""
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self._count(TX, msg.get_type(), len(buf))
+        if self.on_frame is not None:
+            self.on_frame(TX, buf)
+        return buf
+
     def pack(self, msg: mavlink2.MAVLink_message) -> bytes:
         """Encode `msg` with this link's sequence number (and signature), counting it as TX."""
         buf = msg.pack(self.mav)

@@ -395,8 +395,7 @@ class LiveRun:
         return counts
 
     def _send(self, msgs) -> int:
-        channels = self.io.channels
-        return sum(channels[i].send(m) for i, m in msgs)
+        return self.io.send_all(msgs)
 
     def _compids(self) -> list[int]:
         if self.mission.vehicles.emulate is not None:
