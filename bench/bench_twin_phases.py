@@ -7,11 +7,13 @@ The bench mission (bench_twin.bench_mission: lockstep, 2 Hz telemetry) is flown 
 RoundLoop / FleetRound methods wrapped by timers. Per round (rounds 2..T): the core's
 swarm_round and the loop between rounds, opening the round and sending the setpoints (and
 ADVANCE), waiting for the first report (the emulator reads the setpoints and jumps), the
-first report to the last (receiving), and the records.
+first report to the last (receiving), and the records; then the CPU time per round of the
+server and of the emulator process (less sensitive to a loaded machine than wall time).
 """
 
 from __future__ import annotations
 
+import os
 import statistics
 import sys
 import tempfile
@@ -29,6 +31,31 @@ from mavswarm.twin.rounds import RoundLoop  # noqa: E402
 
 PHASES = ("core + loop", "begin + send", "wait first report", "first -> last report",
           "record")
+
+
+def children_cpu_s() -> float:
+    """CPU seconds (user + system) used so far by this process's live children (the
+    emulator), from /proc (0 where there is no /proc)."""
+    total = 0
+    try:
+        tasks = os.listdir("/proc/self/task")
+    except OSError:
+        return 0.0
+    for tid in tasks:
+        try:
+            kids = Path(f"/proc/self/task/{tid}/children").read_text().split()
+        except OSError:
+            continue
+        for pid in kids:
+            try:
+                fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            total += int(fields[11]) + int(fields[12])  # utime, stime (clock ticks)
+    return total / os.sysconf("SC_CLK_TCK")
+
+
+cpu: list[tuple[float, float]] = []  # (server, emulator) CPU seconds after each record
 
 
 def timed_run(count: int, rounds: int) -> list[tuple[float, ...]]:
@@ -53,6 +80,7 @@ def timed_run(count: int, rounds: int) -> list[tuple[float, ...]]:
         r0 = time.perf_counter()
         record(self, t, *a, **k)
         r1 = time.perf_counter()
+        cpu.append((time.process_time(), children_cpu_s()))
         if t > 1:
             rx0 = cur["rx0"] or cur["c1"]
             rec.append((cur["b0"] - cur["r1"], cur["b1"] - cur["b0"], rx0 - cur["b1"],
@@ -88,6 +116,11 @@ def main() -> int:
         print(f"{name:22s} mean {statistics.mean(ms):7.2f} ms   median "
               f"{statistics.median(ms):7.2f} ms")
     print(f"total {total:.2f} ms per round -> {1e3 / total:.1f} rounds/s ({len(rec)} rounds)")
+    if len(cpu) > 2:  # rounds 2..T, as the phases; CPU time is less sensitive to the load
+        k = len(cpu) - 2
+        srv = (cpu[-1][0] - cpu[1][0]) / k * 1e3
+        emu = (cpu[-1][1] - cpu[1][1]) / k * 1e3
+        print(f"CPU per round: server {srv:.2f} ms, emulator {emu:.2f} ms (sum {srv + emu:.2f})")
     return 0
 
 
