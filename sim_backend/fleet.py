@@ -52,6 +52,7 @@ from collections.abc import Callable
 import numpy as np
 
 from mavswarm.geodesy import neu_to_geodetic
+from sim_backend import px4
 from sim_backend.config import FleetConfig
 from sim_backend.engine import Engine
 
@@ -59,6 +60,7 @@ __all__ = ["Fleet", "FleetConfig"]
 _RX_BURST = 256
 _MIN_SLEEP_S = 0.001
 _TCP_QUEUE_MAX = 1 << 20  # bytes queued for a slow TCP client before frames are dropped
+_OFFBOARD = px4.custom_mode(*px4.OFFBOARD)
 ADVANCE = b"ADVANCE"  # the coupled lockstep's round request on the control socket
 KEEPALIVE_S = 1.0  # coupled fleet, time standing still: heartbeats this often (wall), as PX4
 KEEPALIVE_CHECK_S = 0.25  # ... looked at this often even while input keeps the loop busy
@@ -254,7 +256,10 @@ class Fleet:
             if now - last > 0.5 + emit_s:  # this process got no CPU for a while
                 self._stall_s += now - last
             last = now
-            busy = eng.busy()
+            # an OFFBOARD vehicle moves in the rounds' jumps only: setpoints read as they
+            # arrive, before their round's ADVANCE, must not start a paced chunk of their own
+            # (that flew part of the fleet early and sent its telemetry twice per round)
+            busy = eng.busy() & (eng.arrays.custom_mode != _OFFBOARD)
             if busy.any():  # climbing or landing: paced, coalesced, at most 5 s of sim per chunk
                 emit = busy.copy()
                 idle = np.flatnonzero(~busy & (now - told >= IDLE_TELEMETRY_S))
