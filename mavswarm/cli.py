@@ -189,11 +189,12 @@ def _dispatch(args: argparse.Namespace) -> int:
 
     _check_live_limits(mission)
     # one writer per folder (a second `run` exits 2); the figure workers load matplotlib
-    # while the vehicles fly, start drawing once the rounds are written (while the vehicles
-    # land) and draw the parts side by side
+    # once the links are open (while the vehicles start up and fly), start drawing once the
+    # rounds are written (while the vehicles land) and draw the parts side by side
     with claim_out(out) as real, FigureWorkers() as workers:
         code = run_mission(mission, real, progress=not args.quiet,
-                           options=TwinOptions(on_rounds_end=workers.start))
+                           options=TwinOptions(on_links_open=workers.release,
+                                               on_rounds_end=workers.start))
         _draw_run(real, workers)
     return code
 

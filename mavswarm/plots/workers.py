@@ -1,42 +1,40 @@
 """Figures drawn in parallel worker processes that load matplotlib while a live run flies.
 
-    with FigureWorkers() as workers:     # before the flight: the workers import and warm up
-        code = run_mission(...)          # (may call workers.start(folder) once its rounds
-        paths = workers.redraw(folder)   # are written); the live parts drawn side by side
+    with FigureWorkers() as workers:     # spawned at once; they wait for release()
+        code = run_mission(...)          # (calls workers.release() once its links are open,
+        paths = workers.redraw(folder)   # workers.start(folder) once its rounds are written)
 
 A live run's figures are independent parts (`folder.LIVE_PARTS`: the convergence plot, the
 two maps, the animation), each drawn from the folder's files, so two processes draw them at
-once; the workers run at a lower CPU priority (`WORKER_NICE`) and ignore SIGINT, so neither
-their start-up nor a Ctrl-C disturbs the flight and its landing (`close()` ends them). Other
-folders (simulate, experiments) are drawn by one worker, as `folder.redraw` would. Without
-worker processes (`processes=0`, or when they cannot start) everything is drawn in this
-process.
+once. The workers start loading matplotlib only when released (the live run releases them
+once its links are open and the emulator has started, so they do not compete with that
+CPU-bound start; the vehicles' start-up that follows mostly waits), or WARM_WAIT_S after they
+were spawned. They ignore SIGINT, so a Ctrl-C during the flight reaches only the server,
+which lands the vehicles; `close()` ends them. Other folders (simulate, experiments) are
+drawn by one worker, as `folder.redraw` would. Without worker processes (`processes=0`, or
+when they cannot start) everything is drawn in this process.
 """
 
 from __future__ import annotations
 
-import contextlib
 import io
 import multiprocessing
-import os
 import signal
 from pathlib import Path
 
 from mavswarm.plots.folder import LIVE_PARTS, folder_kind, read_json, redraw
 
-WORKER_NICE = 2  # the workers' niceness increment: the flight's start-up comes first (a little:
-# more would starve the drawing on a machine busy with other work)
+WARM_WAIT_S = 30.0  # a worker not released by then loads matplotlib anyway
 # how the parts are shared out, longest first (the animation ~3 s, the three PNG + PDF ~4 s)
 LIVE_JOBS = (("animation",), ("maps",), ("convergence",))
 
 
-def _warm() -> None:
-    """Worker start-up: below the flight's priority, deaf to Ctrl-C (the parent lands the
-    vehicles first, then ends the workers); import matplotlib and draw a throwaway PNG and
+def _warm(go) -> None:
+    """Worker start-up: deaf to Ctrl-C (the parent lands the vehicles first, then ends the
+    workers); once released (`go`, an Event), import matplotlib and draw a throwaway PNG and
     PDF, so fonts, backends and the PDF's font subsetter are loaded before any real figure."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    with contextlib.suppress(OSError):  # not allowed: same priority
-        os.nice(WORKER_NICE)
+    go.wait(WARM_WAIT_S)
     from mavswarm.plots.style import figure, paper_style
 
     with paper_style() as plt:
@@ -59,19 +57,27 @@ class FigureWorkers:
 
     def __init__(self, processes: int = 2) -> None:
         self.pool = None
+        self.go = None
         self._pending = None  # (folder, animation_frames, [AsyncResult]) once started
         if processes > 0:
             try:
                 ctx = multiprocessing.get_context("spawn")  # no fork of a threaded server
-                self.pool = ctx.Pool(processes, initializer=_warm)
+                self.go = ctx.Event()
+                self.pool = ctx.Pool(processes, initializer=_warm, initargs=(self.go,))
             except OSError:  # no processes here: draw in this one
                 self.pool = None
+
+    def release(self) -> None:
+        """Let the workers load matplotlib now (idempotent)."""
+        if self.go is not None:
+            self.go.set()
 
     def start(self, folder: Path, animation_frames: int = 120) -> None:
         """Begin drawing `folder` (its files complete) in the background; `redraw` collects."""
         folder = Path(folder)
         if self.pool is None or self._pending is not None:
             return
+        self.release()
         jobs: tuple[tuple[str, ...], ...] = (LIVE_PARTS,)
         summary_path = folder / "summary.json"
         if folder.is_dir() and summary_path.is_file() and not (folder / "sweep.json").exists():

@@ -89,6 +89,9 @@ class TwinOptions:
     on_round: Callable[[int, object], None] | None = None  # (round, fleet or None): tests' faults
     on_land: Callable[[object], None] | None = None  # (fleet or None) when landing starts
     emulator_in_process: bool = False  # True: the fleet runs as a thread of the server
+    # called once the links are open (and the embedded emulator started), before start-up:
+    # `mavswarm run` lets its figure workers load matplotlib from there
+    on_links_open: Callable[[], None] | None = None
     # called with the run folder once the round loop ended and its files (rounds.csv,
     # trajectories.csv) are complete, before the landing: `mavswarm run` starts drawing there
     on_rounds_end: Callable[[Path], None] | None = None
@@ -329,6 +332,8 @@ class LiveRun:
                 await self._open_links(key)
             except LinkOpenError as exc:  # nothing flew, nothing is written
                 return self._error(EXIT_BAD_INPUT, str(exc))
+            if self.opts.on_links_open is not None:
+                self.opts.on_links_open()
             try:
                 self.folder = RunFolder(self.out_dir)
                 self.tlog = TlogWriter(self.folder.tlog_path)
