@@ -499,3 +499,26 @@ def test_random_decoded_messages_never_raise_and_state_stays_finite() -> None:
     assert np.all(np.isfinite(p.e.arrays.bodies.pos_m))
     assert np.all(np.isfinite(p.e.arrays.bodies.target_m))
     assert v.counts["bad_value"] > 0 and v.counts["rx_COMMAND_LONG"] > 300
+
+
+def test_a_round_jump_sends_every_stream_it_waited_for_despite_rounding() -> None:
+    """A coupled round's jump lasts until every vehicle's position and sensor streams fell
+    due (`round_until_s`); a due time summed from intervals can sit a rounding error past
+    the tick the jump stops at (seen: 92.32 + 0.2 against 4626 ticks of 0.02 s). That
+    stream must still go out in the jump, or the round's report never comes (the main job's
+    round 0 waited 5 s for a re-ask)."""
+    p = Pipe(count=3, lockstep=True, coupled=True)
+    e = p.e
+    a = e.arrays
+    e.advance(0.0, 0.0, e.round_until_s())  # publish the initial state once
+    cols = [a.stream_col[m] for m in (33, 251)]
+    for i in range(3):  # due 10-12 ticks on, each a hair late
+        a.next_due_s[i, cols] = e.now_s + (10 + i) * e.dt_s + 1e-12
+    until = e.round_until_s()
+    sent = p.decode([g for _, g in e.advance(0.0, 0.0, until)])
+    assert abs(e.now_s - until) < 1e-9
+    got = {(m.get_srcSystem(), m.get_type()) for m in sent}
+    for i in range(3):
+        sysid = int(a.sysid[i])
+        assert (sysid, "GLOBAL_POSITION_INT") in got and (sysid, "NAMED_VALUE_FLOAT") in got
+    assert (a.next_due_s[:, cols] > e.now_s).all()  # every one of them went out
