@@ -281,3 +281,26 @@ def test_stop_joins_the_thread_and_restart_is_refused() -> None:
     with pytest.raises(RuntimeError, match="stopped"):
         fleet.start()
     assert fleet.state(0)["mode"] == "AUTO.LOITER"  # still inspectable after stop
+
+
+def test_coupled_fleet_flies_offboard_setpoints_only_in_the_rounds_jumps() -> None:
+    """Client-coupled lockstep: a climb runs paced between rounds, but a vehicle in OFFBOARD
+    moves only when its round's ADVANCE comes (`advance_round`): a setpoint read earlier
+    must not start a paced chunk of its own (that flew part of the fleet early and sent its
+    telemetry twice per round)."""
+    with udpin_fleet(lockstep=True, coupled=True) as fleet, MavClient(fleet.endpoint(0)) as c:
+        c.heartbeat()
+        fly_up(c, fleet)  # paced between rounds: the climb runs without any ADVANCE
+        up = fleet.state(0)["up_m"]
+        c.setpoint_local(0.0, 0.0, -up)
+        wait_until(lambda: c.command(176, 129, 6, 0).result == 0, 5.0, "OFFBOARD accepted")
+        assert fleet.state(0)["mode"] == "OFFBOARD"
+        t_sim = fleet.sim_time_s
+        for _ in range(5):  # a new target 20 m north, streamed for 0.5 s of wall time
+            c.setpoint_local(20.0, 0.0, -up)
+            time.sleep(0.1)
+        assert fleet.state(0)["pos_ne_m"] == pytest.approx((0.0, 0.0), abs=0.05)
+        assert fleet.sim_time_s == pytest.approx(t_sim, abs=1e-9)  # time stood still
+        fleet.advance_round()
+        assert fleet.state(0)["pos_ne_m"] == pytest.approx((20.0, 0.0), abs=0.05)
+        assert fleet.state(0)["mode"] == "OFFBOARD"
