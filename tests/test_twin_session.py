@@ -183,3 +183,24 @@ def test_start_up_is_paced_in_waves():
     sessions[1].phase = Phase.CLIMBING
     fr.poll(0.1)
     assert [s.may_arm for s in sessions] == [True] * 4 + [False] * 3
+
+
+def test_stream_lead_before_offboard_is_configurable():
+    """The setpoint stream's lead before DO_SET_MODE OFFBOARD: PX4's 1 s by default, shorter
+    with `stream_lead_s` (the embedded lockstep emulator on a clean wire needs one setpoint
+    within COM_OF_LOSS_T); the vehicle enters OFFBOARD either way, the lead apart."""
+    took = {}
+    for lead in (None, 0.15):
+        cfg = SessionConfig(layer_alt_m=6.0, setpoint_rate_hz=10.0, stream_lead_s=lead)
+        pipe = Pipe(1, cfg)
+        s = pipe.sessions[0]
+        hb = mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)
+        pipe._to_vehicle(0, pipe.links[0].pack(hb), 0.0)
+        assert pipe.run_until(lambda s=s: s.phase is Phase.STREAMING, 60.0)
+        t0 = pipe.engine.now_s
+        assert pipe.run_until(lambda s=s: s.ready, 10.0)
+        took[lead] = pipe.engine.now_s - t0
+        assert any(e == "offboard" for _, e in s.events)
+    # the lead, then the mode command's round trip and the heartbeat that reports it
+    assert 1.0 <= took[None] < 2.5
+    assert 0.15 <= took[0.15] <= took[None] - 0.8
