@@ -9,21 +9,28 @@ two maps, the animation), each drawn from the folder's files, so two processes d
 once. The workers are spawned, and load matplotlib, only when released (the live run
 releases them once its links are open and the emulator has started, so they do not compete
 with that CPU-bound start; the vehicles' start-up that follows mostly waits), or when the
-first drawing starts. They ignore SIGINT, so a Ctrl-C during the flight reaches only the server,
-which lands the vehicles; `close()` ends them. Other folders (simulate, experiments) are
-drawn by one worker, as `folder.redraw` would. Without worker processes (`processes=0`, or
-when they cannot start) everything is drawn in this process.
+first drawing starts, and run at a lower priority (`WORKER_NICE`). They ignore SIGINT, so a
+Ctrl-C during the flight reaches only the server, which lands the vehicles; `close()` ends
+them. Other folders (simulate, experiments) are drawn by one worker, as `folder.redraw`
+would. Without worker processes (`processes=0`, or when they cannot start) everything is
+drawn in this process.
 """
 
 from __future__ import annotations
 
+import contextlib
 import io
 import multiprocessing
+import os
 import signal
 from pathlib import Path
 
 from mavswarm.plots.folder import LIVE_PARTS, folder_kind, read_json, redraw
 
+# the workers' niceness increment: their warm-up overlaps the vehicles' start-up and rounds,
+# whose hand-offs between server and emulator are latency-bound; the flight comes first (on a
+# busy machine the figures wait for CPU, the flight does not)
+WORKER_NICE = 10
 # how the parts are shared out, longest first (the animation ~3 s, the three PNG + PDF ~4 s)
 LIVE_JOBS = (("animation",), ("maps",), ("convergence",))
 
@@ -33,6 +40,8 @@ def _warm() -> None:
     workers); import matplotlib and draw a throwaway PNG and PDF, so fonts, backends and the
     PDF's font subsetter are loaded before any real figure."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with contextlib.suppress(OSError):  # not allowed: same priority as the flight
+        os.nice(WORKER_NICE)
     from mavswarm.plots.style import figure, paper_style
 
     with paper_style() as plt:
