@@ -294,6 +294,12 @@ def _frame_writers() -> tuple[type, type]:
             self._frames.append(im.quantize(colors=64, method=Image.Quantize.FASTOCTREE,
                                             dither=Image.Dither.NONE))
 
+        def finish(self) -> None:
+            # disposal 1 ("do not dispose", what viewers do by default): the same frames and
+            # size, and Pillow skips a per-frame comparison (0.8 -> 0.4 s of CPU for 74)
+            self._frames[0].save(self.outfile, save_all=True, append_images=self._frames[1:],
+                                 duration=int(1000 / self.fps), loop=0, disposal=1)
+
     class _FFMpegFrames(animation.FFMpegWriter):
         """matplotlib's ffmpeg pipe writer (MP4, H.264), fed ready RGBA frames."""
 
