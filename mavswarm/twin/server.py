@@ -31,7 +31,7 @@ from mavswarm.signing import unsigned_warning
 from mavswarm.twin.fleet_io import FleetIO, LinkOpenError
 from mavswarm.twin.fleet_round import FleetRound, RoundSpec, down, heard, settled
 from mavswarm.twin.link import Traffic
-from mavswarm.twin.radio import check_live_link, radio_plan
+from mavswarm.twin.radio import check_live_link, link_impairment, radio_plan
 from mavswarm.twin.results import RunFolder
 from mavswarm.twin.rounds import (
     READVANCE_BLIND,
@@ -89,6 +89,12 @@ class TwinOptions:
     on_round: Callable[[int, object], None] | None = None  # (round, fleet or None): tests' faults
     on_land: Callable[[object], None] | None = None  # (fleet or None) when landing starts
     emulator_in_process: bool = False  # True: the fleet runs as a thread of the server
+    # called once the links are open (and the embedded emulator started), before start-up:
+    # `mavswarm run` lets its figure workers load matplotlib from there
+    on_links_open: Callable[[], None] | None = None
+    # called with the run folder once the round loop ended and its files (rounds.csv,
+    # trajectories.csv) are complete, before the landing: `mavswarm run` starts drawing there
+    on_rounds_end: Callable[[Path], None] | None = None
 
 
 class MissionAbortError(RuntimeError):
@@ -151,6 +157,10 @@ def layer_alt_m(mission: Mission, index: int) -> float:
     return mission.flight.layer_alt_m(index)
 
 
+# the embedded client-coupled fleet on a clean wire enters OFFBOARD on one setpoint received
+# within COM_OF_LOSS_T (wall clock there); real PX4, and a radio that may lose the first
+# setpoints, get the full lead (SessionConfig.lead_s, 1 s)
+COUPLED_STREAM_LEAD_S = 0.15
 TELEMETRY_BUDGET_MSGS_S = 20_000.0  # position + reading messages per wall second, all vehicles
 SETPOINT_BUDGET_MSGS_S = 2_000.0  # setpoint re-streams per wall second, all vehicles
 PX4_MIN_SETPOINT_HZ = 2.5  # PX4 leaves OFFBOARD below ~2 Hz (COM_OF_LOSS_T, 1 s by default)
@@ -210,7 +220,9 @@ def session_config(mission: Mission, index: int, opts: TwinOptions) -> SessionCo
     return SessionConfig(
         layer_alt_m=layer_alt_m(mission, index), arrival_tolerance_m=f.arrival_tolerance_m,
         setpoint_rate_hz=restream_rate_hz(mission), heartbeat_timeout_s=f.heartbeat_timeout_s,
-        virtual_sensor=mission.sensor.source == "virtual", streams=streams)
+        virtual_sensor=mission.sensor.source == "virtual", streams=streams,
+        stream_lead_s=COUPLED_STREAM_LEAD_S if em is not None and em.coupled
+        and not link_impairment(mission)[0].active else None)
 
 
 def _install_signals(stop: Stopper) -> list[int]:
@@ -263,6 +275,7 @@ class LiveRun:
         self.folder: RunFolder | None = None
         self.tlog: TlogWriter | None = None
         self.fleet = None  # the embedded emulator (emulate mode)
+        self._child = None  # its process, spawned early, until the fleet takes it over
         self.io: FleetIO | None = None
         self.fr: FleetRound | None = None
         self.loop: RoundLoop | None = None
@@ -310,11 +323,17 @@ class LiveRun:
         """Open links, then the run folder, then fly; close everything whatever happens."""
         try:
             key = self.mission.signing.secret if self.mission.signing is not None else None
+            if self.mission.vehicles.emulate is not None and not self.opts.emulator_in_process:
+                from mavswarm.twin.emulator_proc import spawn_child
+
+                self._child = spawn_child()  # it loads the emulator while numba loads here
             warm_core(self.mission)  # before any link: nothing flies while numba loads
             try:
                 await self._open_links(key)
             except LinkOpenError as exc:  # nothing flew, nothing is written
                 return self._error(EXIT_BAD_INPUT, str(exc))
+            if self.opts.on_links_open is not None:
+                self.opts.on_links_open()
             try:
                 self.folder = RunFolder(self.out_dir)
                 self.tlog = TlogWriter(self.folder.tlog_path)
@@ -381,8 +400,7 @@ class LiveRun:
         return counts
 
     def _send(self, msgs) -> int:
-        channels = self.io.channels
-        return sum(channels[i].send(m) for i, m in msgs)
+        return self.io.send_all(msgs)
 
     def _compids(self) -> list[int]:
         if self.mission.vehicles.emulate is not None:
@@ -397,8 +415,9 @@ class LiveRun:
         from mavswarm.twin.emulated import start_fleet
 
         try:
+            child, self._child = self._child, None  # the fleet owns it from here
             self.fleet, self.urls, sysids, self._sockets, self.lockstep = start_fleet(
-                m, key, stream_plan(m, self.opts), self.opts.emulator_in_process)
+                m, key, stream_plan(m, self.opts), self.opts.emulator_in_process, child)
         except (OSError, RuntimeError) as exc:
             raise LinkOpenError(f"cannot start the embedded emulator fleet: {exc}") from None
         return list(zip(self.urls, sysids, strict=True))
@@ -550,6 +569,8 @@ class LiveRun:
         except NoVehiclesError as exc:
             raise MissionAbortError(EXIT_FAILED, f"mission stopped: {exc}",
                                     "no vehicle left") from None
+        if self.opts.on_rounds_end is not None:
+            self.opts.on_rounds_end(self.folder.dir)
 
     def _phases(self, stage: str):
         """The progress hook of the waits: report the fleet's phases in `stage`."""
@@ -611,6 +632,11 @@ class LiveRun:
             self.io.close()
         if self.fleet is not None:
             self.fleet.stop()
+        if self._child is not None:  # spawned, never handed to a fleet
+            from mavswarm.twin.emulator_proc import end_child
+
+            end_child(self._child)
+            self._child = None
         if self.lockstep is not None:
             self.lockstep.close()
         if self.tlog is not None:
