@@ -27,9 +27,12 @@ from mavswarm.core.rng import BatchRng
 from mavswarm.core.world import initial_positions
 from mavswarm.mission import Mission
 
-# lockstep: heartbeats also go out every 0.75 s of wall time and on every mode change, and the
-# health / landed state are read only at start-up and landing (and asked for when missing)
-LOCKSTEP_RATES_HZ = {0: 0.2, 1: 0.1, 245: 0.1}
+# lockstep (rates in vehicle time, which runs ~1 s per round there): heartbeats also go out
+# every KEEPALIVE_S of wall time and on every mode change, and the health / landed state are
+# read only at start-up and landing (a touchdown makes the landed state due at once; missing
+# ones are asked for), so these streams are kept slow: each round carries ~3 of their frames
+# for 50 vehicles (at 0.2 / 0.1 / 0.1 Hz it was ~27 beside the round's 100)
+LOCKSTEP_RATES_HZ = {0: 0.05, 1: 0.02, 245: 0.02}
 
 
 def start_positions_xy(mission: Mission) -> np.ndarray:
@@ -79,13 +82,14 @@ class LockstepControl:
 
 def start_fleet(mission: Mission, signing_key: bytes | None,
                 streams: tuple[tuple[int, float], ...], in_process: bool = False,
-                ) -> tuple[object, list[str], list[int], list[socket.socket],
-                           LockstepControl | None]:
+                child=None) -> tuple[object, list[str], list[int], list[socket.socket],
+                                     LockstepControl | None]:
     """Start the fleet (a child process, or a thread of this one) with the twin's stream plan
     `streams` ((message id, Hz) pairs) as its default rates; returns (fleet, urls, sysids,
-    the server's bound sockets, the lockstep control or None). The caller stops the fleet
-    and closes the sockets and the control."""
-    from mavswarm.twin.emulator_proc import ProcessFleet
+    the server's bound sockets, the lockstep control or None). `child`: a process from
+    `emulator_proc.spawn_child()`, spawned early, that the fleet takes over. The caller
+    stops the fleet and closes the sockets and the control."""
+    from mavswarm.twin.emulator_proc import ProcessFleet, end_child
     from sim_backend.fleet import Fleet, FleetConfig
     from sim_backend.streams import DEFAULT_RATES_HZ
 
@@ -101,9 +105,21 @@ def start_fleet(mission: Mission, signing_key: bytes | None,
         rates, chem_hz = {}, 0.0
     elif em.coupled:  # coalesced per jump: slow what the rounds do not read (vehicle time)
         rates.update(LOCKSTEP_RATES_HZ)
-    socks = _server_sockets(n)
+    try:
+        socks = _server_sockets(n)
+    except BaseException:
+        if child is not None:
+            end_child(child)
+        raise
     ports = [s.getsockname()[1] for s in socks]
-    control = LockstepControl() if em.coupled else None
+    try:
+        control = LockstepControl() if em.coupled else None
+    except BaseException:
+        for s in socks:
+            s.close()
+        if child is not None:
+            end_child(child)
+        raise
     cfg = FleetConfig(
         count=n, host="127.0.0.1", listen_ports=[0] * n, send_ports=ports, peer_only=True,
         sysids=sysids,
@@ -115,7 +131,7 @@ def start_fleet(mission: Mission, signing_key: bytes | None,
         seed=mission.seed, signing_key=signing_key, stream_rates_hz=rates,
         control_port=control.port if control is not None else None,
         autopilot=em.autopilot, ready_delay_s=em.ready_delay_s)
-    fleet = Fleet(cfg) if in_process else ProcessFleet(cfg)
+    fleet = Fleet(cfg) if in_process else ProcessFleet(cfg, child)
     try:
         fleet.start()
         urls = [f"udpin:127.0.0.1:{sp}?peer={host}:{port}"
