@@ -81,11 +81,12 @@ def test_live_dt_at_loss_04_agrees_with_the_offline_model_that_retries_each_leg(
     last = redundant.last_round
     model_tx = redundant.tx[1:].sum() / last.sum()
     assert abs(live_dec - model_tx) <= 0.2 * model_tx, (live_dec, model_tx)
-    for i, r in enumerate(rows):
-        # every report the twin used came in a delivered decision frame; a frame delivered
-        # before its vehicle was declared lost in the same round carried a report no one used
-        gone = 0 if i == 0 else max(0, rows[i - 1]["live"] - r["live"])
-        assert r["reports"] <= r["up_decision_delivered"] <= r["reports"] + gone, (r, gone)
+    n = len(s["vehicles"])
+    for r in rows:
+        # a delivered decision frame is one the twin made its report from: every report used
+        # came in one; a report made by a vehicle that is lost at the round's end is not used
+        out = n - r["live"]
+        assert r["reports"] <= r["up_decision_delivered"] <= r["reports"] + out, (r, out)
         assert r["decision_msgs"] == r["up_decision_sent"] + r["down_decision_sent"]
         for d in ("up", "down"):
             for c in ("decision", "background"):

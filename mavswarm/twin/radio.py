@@ -25,7 +25,8 @@ delivered or lost, split into decision and background frames:
   vehicle holding its target, are background);
 - uplink decision frames: the frames that could carry the round's report (the reading after
   the vehicle has arrived, or for the virtual sensor the position at the target), until one
-  gets through and becomes the report;
+  gets through and becomes the report; a delivered frame is a decision frame exactly when the
+  twin made its report from it (seen after delivery), a lost one when it could have been;
 - everything else (telemetry streams, heartbeats, commands, later re-streams) is background.
 So on a lossless link a round costs one decision frame per report and per setpoint (2I for
 `dt`), and each lost try adds one, as a retried leg of the offline channel does.
@@ -221,19 +222,23 @@ class LinkRadio:
 
     `uplink(frames, deliver)`: frames the vehicle sent, each lost or handed to
     `deliver(frame)` after its delay; `downlink(frames, write)`: frames the server sends.
-    `is_report(frame)` says (just before delivery) whether an uplink frame could carry the
-    round's report; `order_of(target_sysid, lat/lon/alt bytes)` names the order a setpoint
+    `is_report(frame)` says whether a lost uplink frame could have carried the round's report;
+    `report_mark(frame)` (reports made so far by the frame's vehicle) tells, read before and
+    after a delivery, whether the delivered frame made one (without it, `is_report` decides);
+    `order_of(target_sysid, lat/lon/alt bytes)` names the order a setpoint
     carries (default: its target), so that the tries of one order until it gets through are
     its decision frames. Counts go to this link's tally and every tally in `tallies`.
     """
 
     def __init__(self, imp: Impairment, seed: int, link: int, tallies: Sequence[RadioTally],
                  is_report: Callable[[bytes], bool] | None = None,
-                 order_of: Callable[[int, bytes], object] | None = None) -> None:
+                 order_of: Callable[[int, bytes], object] | None = None,
+                 report_mark: Callable[[bytes], int] | None = None) -> None:
         self.imp = imp
         self.tally = RadioTally()
         self.tallies = (self.tally, *tallies)
         self.is_report = is_report or (lambda _frame: False)
+        self.report_mark = report_mark
         self.order_of = order_of or (lambda _sysid, where: where)
         self._up = _Direction(imp, link_seed(seed, link, UP))
         self._down = _Direction(imp, link_seed(seed, link, DOWN))
@@ -257,10 +262,15 @@ class LinkRadio:
 
     def _arrive(self, item: tuple) -> None:
         frame, lost, deliver = item
-        decision = self.is_report(frame)
-        self._count(UP, decision, lost, len(frame))
-        if not lost:
-            deliver(frame)
+        mark = self.report_mark
+        if lost or mark is None:
+            self._count(UP, self.is_report(frame), lost, len(frame))
+            if not lost:
+                deliver(frame)
+            return
+        before = mark(frame)
+        deliver(frame)  # the twin takes it in now (synchronously)
+        self._count(UP, mark(frame) != before, False, len(frame))
 
     # ---- server -> vehicle ----------------------------------------------------------------
     def downlink(self, frames: list[bytes], write: Callable[[bytes], None]) -> None:
@@ -306,12 +316,14 @@ class RadioPlan:
     def __init__(self, imp: Impairment, seed: int, source: str = "",
                  report_tap: Callable[[Sequence[int], bytes], bool] | None = None,
                  order_tap: Callable[[Sequence[int], int, bytes], object] | None = None,
+                 mark_tap: Callable[[Sequence[int], bytes], int] | None = None,
                  ) -> None:
         self.imp = imp
         self.seed = seed
         self.source = source
         self.report_tap = report_tap
         self.order_tap = order_tap
+        self.mark_tap = mark_tap
         self.round = RadioTally()
         self.total = RadioTally()
         self.radios: list[LinkRadio] = []
@@ -319,12 +331,13 @@ class RadioPlan:
 
     def link(self, indices: Sequence[int]) -> LinkRadio:
         """A new radio for a link serving vehicles `indices`."""
-        tap, otap = self.report_tap, self.order_tap
+        tap, otap, mtap = self.report_tap, self.order_tap, self.mark_tap
         members = tuple(indices)
         is_report = (lambda frame: tap(members, frame)) if tap is not None else None
         order_of = (lambda sysid, where: otap(members, sysid, where)) if otap else None
+        mark = (lambda frame: mtap(members, frame)) if mtap is not None else None
         radio = LinkRadio(self.imp, self.seed, len(self.radios), (self.round, self.total),
-                          is_report, order_of)
+                          is_report, order_of, mark)
         self.radios.append(radio)
         if len(members) == 1:
             self.by_vehicle[members[0]] = radio
@@ -398,6 +411,21 @@ def report_tap(sessions: Sequence) -> Callable[[Sequence[int], bytes], bool]:
     return tap
 
 
+def mark_tap(sessions: Sequence) -> Callable[[Sequence[int], bytes], int]:
+    """`RadioPlan.mark_tap` over the twins' sessions: the reports made so far by the frame's
+    vehicle (on a shared link its system id picks the vehicle; -1: none of the link's)."""
+    def tap(indices: Sequence[int], frame: bytes) -> int:
+        if len(indices) == 1:
+            return sessions[indices[0]].reports_made
+        if len(frame) < 10 or frame[0] != 0xFD:
+            return -1
+        for i in indices:
+            if sessions[i].sysid == frame[5]:
+                return sessions[i].reports_made
+        return -1
+    return tap
+
+
 def order_tap(sessions: Sequence) -> Callable[[Sequence[int], int, bytes], object]:
     """`RadioPlan.order_tap` over the twins' sessions: a setpoint carries (vehicle, number of
     the order the round loop gave it); start-up and landing setpoints are order 0."""
@@ -415,7 +443,8 @@ def radio_plan(mission, sessions: Sequence) -> RadioPlan | None:
     imp, source = link_impairment(mission)
     if not imp.active:
         return None
-    return RadioPlan(imp, mission.seed, source, report_tap(sessions), order_tap(sessions))
+    return RadioPlan(imp, mission.seed, source, report_tap(sessions), order_tap(sessions),
+                     mark_tap(sessions))
 
 
 def check_live_link(mission) -> None:

@@ -94,6 +94,7 @@ class VehicleSession(SafetyMixin):
     ap: Autopilot = PX4  # the autopilot's table, from its first HEARTBEAT
     orders: int = 0  # rounds that gave this vehicle a new setpoint (the radio's accounting)
     position_s: float = -math.inf  # server time of the last GLOBAL_POSITION_INT taken in
+    reports_made: int = 0  # reports taken so far (the radio's accounting: which frame made one)
 
     def __post_init__(self) -> None:
         self.commands = CommandQueue(self.sysid, self.compid, self.cfg.retry_s, self.cfg.attempts)
@@ -243,6 +244,7 @@ class VehicleSession(SafetyMixin):
     def _make_report(self, reading: float | None, boot_ms: int, nbytes: int) -> None:
         t = self.tel
         self.report = Report(t.lat_deg, t.lon_deg, t.alt_m, reading, boot_ms, nbytes)
+        self.reports_made += 1
         self._waiting = False
 
     def _at_target(self, boot_ms: int) -> bool:
