@@ -29,7 +29,7 @@ import numpy as np
 from numba import njit, prange
 
 from mavswarm.core.channel import keep_probability
-from mavswarm.core.d2d_grid import grid_min_run
+from mavswarm.core.d2d_grid import grid_min_run, searchable
 from mavswarm.core.kth import kth_smallest
 from mavswarm.core.par import use_parallel
 from mavswarm.core.rng import pair_uniform
@@ -365,17 +365,7 @@ def _budget_run(pos, d_hat, present, radius, loss, edge_loss, lossy, key, t, cap
 def _grid(pos, present, radius):
     """The present agents with finite positions in a cell grid of cells >= radius (at most
     ~4 cells per agent): agents `ag`, cell c's agents items[start[c]:start[c + 1]]."""
-    N = present.size
-    ag = np.empty(N, np.int64)
-    m = 0
-    x0 = y0 = np.inf
-    x1 = y1 = -np.inf
-    for i in range(N):
-        if present[i] and np.isfinite(pos[i, 0]) and np.isfinite(pos[i, 1]):
-            ag[m] = i
-            m += 1
-            x0, x1 = min(x0, pos[i, 0]), max(x1, pos[i, 0])
-            y0, y1 = min(y0, pos[i, 1]), max(y1, pos[i, 1])
+    ag, m, x0, x1, y0, y1 = searchable(pos, present)
     ag = ag[:m]
     if m == 0:
         x0 = x1 = y0 = y1 = 0.0

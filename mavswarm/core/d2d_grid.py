@@ -159,6 +159,23 @@ def _inside(s0, s1, xs, ys, ds, ids, ad, aj, r2):
 
 
 @njit(cache=True)
+def searchable(pos, present):
+    """The present agents with finite positions: (indices in ag[:m], m, x0, x1, y0, y1), the
+    bounds of their positions (+-inf when m == 0)."""
+    ag = np.empty(present.size, np.int64)
+    m = 0
+    x0 = y0 = np.inf
+    x1 = y1 = -np.inf
+    for i in range(present.size):
+        if present[i] and np.isfinite(pos[i, 0]) and np.isfinite(pos[i, 1]):
+            ag[m] = i
+            m += 1
+            x0, x1 = min(x0, pos[i, 0]), max(x1, pos[i, 0])
+            y0, y1 = min(y0, pos[i, 1]), max(y1, pos[i, 1])
+    return ag, m, x0, x1, y0, y1
+
+
+@njit(cache=True)
 def grid_min_run(pos, d_hat, present, radius, heard_d, heard_pos, spare=-1):
     """One lossless run: for every present agent with a finite position, the lowest reading
     within radius (ties: the lowest index) into heard_d/heard_pos (left as they are for an
@@ -166,17 +183,7 @@ def grid_min_run(pos, d_hat, present, radius, heard_d, heard_pos, spare=-1):
     -1 if the positions span more than float64 can difference (the caller falls back).
     spare: room for sub-cells allocated up front (-1: m // 2 + 64; the arrays grow when
     full, which a test forces with 0)."""
-    N = d_hat.size
-    ag = np.empty(N, np.int64)
-    m = 0
-    x0 = y0 = np.inf
-    x1 = y1 = -np.inf
-    for i in range(N):
-        if present[i] and np.isfinite(pos[i, 0]) and np.isfinite(pos[i, 1]):
-            ag[m] = i
-            m += 1
-            x0, x1 = min(x0, pos[i, 0]), max(x1, pos[i, 0])
-            y0, y1 = min(y0, pos[i, 1]), max(y1, pos[i, 1])
+    ag, m, x0, x1, y0, y1 = searchable(pos, present)
     if m < 2:
         return 0
     span = max(x1 - x0, y1 - y0)

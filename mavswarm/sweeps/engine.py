@@ -247,6 +247,17 @@ def _client(client: Any, scheduler: str | None, workers: int | None,
         yield cl
 
 
+def _keep(folder: Folder, u: Unit, data: dict, results: list[dict], bar: Any,
+          on_unit: Callable[[Unit], None] | None) -> None:
+    """A computed unit: written to the folder, kept for the tables, shown as progress."""
+    write_unit(folder.units_dir, u, folder.fingerprint, data)
+    data["cell"] = u.cell
+    results.append(data)
+    bar.update(u.count)
+    if on_unit is not None:
+        on_unit(u)
+
+
 def _run_inline(sw: Sweep, folder: Folder, todo: list[Unit], done: int, total: int,
                 progress: bool, on_unit: Callable[[Unit], None] | None,
                 stop: list[int]) -> list[dict]:
@@ -260,14 +271,8 @@ def _run_inline(sw: Sweep, folder: Folder, todo: list[Unit], done: int, total: i
             if stop:
                 raise SweepInterrupted(stop[0], done, total)
             m = missions[u.cell]
-            data = compute_unit(m, m.seed, u.start, u.count)
-            write_unit(folder.units_dir, u, folder.fingerprint, data)
-            data["cell"] = u.cell
-            results.append(data)
+            _keep(folder, u, compute_unit(m, m.seed, u.start, u.count), results, bar, on_unit)
             done += u.count
-            bar.update(u.count)
-            if on_unit is not None:
-                on_unit(u)
     if stop:
         raise SweepInterrupted(stop[0], done, total)
     return results
@@ -314,13 +319,8 @@ def _run(cl: Any, sw: Sweep, folder: Folder, todo: list[Unit], done: int, total:
         u = pending.pop(f)
         data = f.result()
         f.release()
-        write_unit(folder.units_dir, u, folder.fingerprint, data)
-        data["cell"] = u.cell
-        results.append(data)
+        _keep(folder, u, data, results, bar, on_unit)
         done += u.count
-        bar.update(u.count)
-        if on_unit is not None:
-            on_unit(u)
 
     results: list[dict] = []
     if stop:
