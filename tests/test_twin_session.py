@@ -80,6 +80,28 @@ def test_startup_round_and_landing_against_the_emulator_engine():
     assert labels[-3:] == ["hold", "land", "disarm"] or labels[-2:] == ["hold", "land"]
 
 
+def test_a_vehicle_confirmed_down_is_not_undone_by_an_overtaken_armed_heartbeat():
+    """On a jittery link an armed HEARTBEAT sent before the disarm can arrive after it: once
+    confirmed landed and disarmed, the end state stays `landed` unless a HEARTBEAT says armed
+    more than REARM_AFTER_DOWN_S later (then the vehicle flies again: `airborne`)."""
+    from mavswarm.twin.session_safety import REARM_AFTER_DOWN_S
+
+    cfg = SessionConfig(layer_alt_m=6.0, setpoint_rate_hz=10.0)
+    pipe = Pipe(1, cfg)
+    hb = mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)
+    pipe._to_vehicle(0, pipe.links[0].pack(hb), 0.0)
+    s = pipe.sessions[0]
+    assert pipe.run_until(lambda: s.ready, 60.0)
+    s.start_landing(pipe.engine.now_s)
+    assert pipe.run_until(lambda: s.phase is Phase.DONE, 60.0)
+    assert s.end_state() == "landed"
+    t = pipe.engine.now_s
+    _feed_heartbeat(s, t + 0.3 * REARM_AFTER_DOWN_S, armed=True)  # overtaken on the wire
+    assert s.tel.armed and s.end_state() == "landed"
+    _feed_heartbeat(s, t + 2.0 * REARM_AFTER_DOWN_S, armed=True)  # armed again, for real
+    assert s.end_state() == "airborne"
+
+
 def _feed_heartbeat(s: VehicleSession, now: float, mode=(4, 3), armed=False) -> None:
     base = 1 | (128 if armed else 0)
     s.handle(_from(mavlink2.MAVLink_heartbeat_message(2, 12, base, mode[0] << 16 | mode[1] << 24,

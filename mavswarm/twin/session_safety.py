@@ -31,6 +31,9 @@ from mavswarm.twin.vehicle_state import (
 GCS_TAKEOVER_COMMANDS = frozenset({176, 400, 22, 21, 20, 192, 300, 17, 185})
 GCS_TAKEOVER_MESSAGES = frozenset({"SET_MODE", "SET_POSITION_TARGET_LOCAL_NED",
                                    "SET_POSITION_TARGET_GLOBAL_INT", "MANUAL_CONTROL"})
+# a vehicle confirmed down stays down unless a HEARTBEAT says armed this long after: an older
+# frame overtaken on a jittery link (`scheme.channel.jitter_ms`) is no new take-off
+REARM_AFTER_DOWN_S = 1.0
 
 
 class SafetyMixin:
@@ -94,9 +97,15 @@ class SafetyMixin:
             return "never_connected"
         if not self.must_land:
             return "not_flown"
-        if self.confirmed_down:
+        if self.confirmed_down or self._down_s is not None:
             return "landed"
         return "unreachable" if self.lost else "airborne"
+
+    def note_armed_after_down(self, now: float) -> None:
+        """A HEARTBEAT says armed: once past REARM_AFTER_DOWN_S after the vehicle was
+        confirmed down, it is flying again (not down)."""
+        if self._down_s is not None and now - self._down_s > REARM_AFTER_DOWN_S:
+            self._down_s = None
 
     def _push_land(self, now: float) -> None:
         """NAV_LAND (PX4) or DO_SET_MODE LAND (ArduPilot), as the table says."""
@@ -111,6 +120,7 @@ class SafetyMixin:
         a request for EXTENDED_SYS_STATE when only the landed state is missing."""
         if self.confirmed_down:
             self.events.append((now, "landed"))
+            self._down_s = now
             self._enter(Phase.DONE, now)
             return
         if self.commands.busy or now - self._land_push_s < self.cfg.land_retry_s:

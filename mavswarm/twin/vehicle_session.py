@@ -111,6 +111,7 @@ class VehicleSession(SafetyMixin):
         self._hb_disarmed_s = -math.inf  # last HEARTBEAT that said disarmed
         self._ground_s = -math.inf  # last EXTENDED_SYS_STATE that said on the ground
         self._land_s = math.inf  # when landing started
+        self._down_s: float | None = None  # when confirmed landed and disarmed (a latch)
         self._land_push_s = -math.inf
         self._preflight_ok = False
         self._home_seen = False
@@ -139,6 +140,7 @@ class VehicleSession(SafetyMixin):
         self.tel.armed = bool(msg.base_mode & ARMED_FLAG)
         if self.tel.armed:
             self.flown = True
+            self.note_armed_after_down(now)
         else:
             self._hb_disarmed_s = now
         cm = msg.custom_mode
